@@ -1,0 +1,1 @@
+"""Environments and their oracle experts, each usable without the library."""
