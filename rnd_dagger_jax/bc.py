@@ -1,0 +1,86 @@
+"""Behavioural cloning: pure optax train steps for a policy or an ensemble of policies.
+
+The policy takes normalised observations. An ensemble is a stack of ``N`` parameter sets
+(leading axis) trained on independently drawn minibatches; a single policy is ``N = 1``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from rnd_dagger_jax import buffer as buffer_lib
+from rnd_dagger_jax import normalize
+
+
+@struct.dataclass
+class TrainState:
+    params: dict  # [N, ...] for an ensemble
+    opt_state: optax.OptState
+
+
+def optimizer(learning_rate) -> optax.GradientTransformation:
+    """Adam with clipping; the learning rate lives in the optimizer state (vmappable)."""
+    return optax.chain(
+        optax.clip_by_global_norm(1.0),
+        optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate),
+    )
+
+
+def init_members(net, key: jax.Array, obs_dim: int, n: int, learning_rate) -> TrainState:
+    keys = jax.random.split(key, n)
+    params = jax.vmap(lambda k: net.init(k, jnp.zeros((obs_dim,), jnp.float32)))(keys)
+    opt_state = jax.vmap(lambda p: optimizer(learning_rate).init(p))(params)
+    return TrainState(params, opt_state)
+
+
+def loss_fn(net, space, params, obs_n: jax.Array, actions: jax.Array) -> jax.Array:
+    """Mean BC loss of one policy on ``obs_n [M, d]``, ``actions [M, a]``."""
+    return jnp.mean(space.loss(net.apply(params, obs_n), actions))
+
+
+def train_step(net, space, params, opt_state, obs_n: jax.Array, actions: jax.Array):
+    """One gradient step of one policy. Pure: ``(params, opt_state, batch) -> (..., loss)``."""
+    loss, grads = jax.value_and_grad(lambda p: loss_fn(net, space, p, obs_n, actions))(params)
+    updates, opt_state = optimizer(0.0).update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss
+
+
+def train(
+    net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
+    key: jax.Array, n_updates: int, batch_size: int,
+) -> tuple[TrainState, jax.Array]:
+    """``n_updates`` steps of every member on minibatches of the valid rows.
+
+    Returns the new state and the members' loss ``[N]`` averaged over the last 10% of steps.
+    """
+    n = jax.tree.leaves(state.params)[0].shape[0]
+
+    def update(carry, k):
+        params, opt_state = carry
+        idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size))(
+            jax.random.split(k, n)
+        )  # [N, batch]
+        obs_n = normalize.normalize(stats, buf.obs[idx])
+        params, opt_state, loss = jax.vmap(
+            lambda p, o, x, a: train_step(net, space, p, o, x, a)
+        )(params, opt_state, obs_n, buf.action[idx])
+        return (params, opt_state), loss
+
+    (params, opt_state), losses = jax.lax.scan(
+        update, (state.params, state.opt_state), jax.random.split(key, n_updates)
+    )
+    tail = max(1, n_updates // 10)
+    return TrainState(params, opt_state), jnp.mean(losses[-tail:], axis=0)
+
+
+def member_means(net, space, params, obs_n: jax.Array) -> jax.Array:
+    """Expected action of every member: ``obs_n [..., d] -> [N, ..., a]``."""
+    return jax.vmap(lambda p: space.mean_action(net.apply(p, obs_n)))(params)
+
+
+def act(net, space, params, obs_n: jax.Array) -> jax.Array:
+    """Deterministic action of the (ensemble-mean) policy: ``[..., d] -> [..., a]``."""
+    return space.act(jnp.mean(member_means(net, space, params, obs_n), axis=0))

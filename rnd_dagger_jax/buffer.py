@@ -1,0 +1,78 @@
+"""The aggregated dataset D: preallocated rows and a valid count, so shapes never change.
+
+Capacity is the initial dataset plus K x T. Rows enter through ``add``, which checks
+finiteness: a row with a NaN or an infinity is rejected and counted, never trained on.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Buffer:
+    obs: jax.Array  # [C, obs_dim]   raw observations
+    action: jax.Array  # [C, action_dim] expert labels
+    rnd_input: jax.Array  # [C, (H+1)*obs_dim] stacked history, [C, 0] when H == 0
+    count: jax.Array  # [] int32, rows [0, count) are valid
+
+    @property
+    def capacity(self) -> int:
+        return self.obs.shape[0]
+
+
+def init(capacity: int, obs_dim: int, action_dim: int, rnd_dim: int) -> Buffer:
+    return Buffer(
+        obs=jnp.zeros((capacity, obs_dim), jnp.float32),
+        action=jnp.zeros((capacity, action_dim), jnp.float32),
+        rnd_input=jnp.zeros((capacity, rnd_dim), jnp.float32),
+        count=jnp.zeros((), jnp.int32),
+    )
+
+
+def finite_rows(*arrays: jax.Array) -> jax.Array:
+    """``[M]`` True where every entry of the row, in every array ``[M, ...]``, is finite."""
+    ok = jnp.ones(arrays[0].shape[:1], bool)
+    for a in arrays:
+        ok &= jnp.all(jnp.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+    return ok
+
+
+def add(
+    buf: Buffer,
+    obs: jax.Array,
+    action: jax.Array,
+    rnd_input: jax.Array,
+    mask: jax.Array,
+    limit: jax.Array,
+) -> tuple[Buffer, jax.Array, jax.Array]:
+    """Append the rows of ``[M, ...]`` where ``mask [M]``, in order, at most ``limit`` of them.
+
+    Returns ``(buffer, n_added, n_rejected)`` where ``n_rejected`` counts masked rows that
+    were not finite. Rows past the limit or the capacity are dropped (scatter mode "drop").
+    """
+    finite = finite_rows(obs, action, rnd_input)
+    keep = mask & finite
+    rank = jnp.cumsum(keep.astype(jnp.int32)) - 1
+    accept = keep & (rank < limit) & (buf.count + rank < buf.capacity)
+    idx = jnp.where(accept, buf.count + rank, buf.capacity)
+    n_added = jnp.sum(accept.astype(jnp.int32))
+    buf = buf.replace(
+        obs=buf.obs.at[idx].set(obs, mode="drop"),
+        action=buf.action.at[idx].set(action, mode="drop"),
+        rnd_input=buf.rnd_input.at[idx].set(rnd_input, mode="drop"),
+        count=buf.count + n_added,
+    )
+    return buf, n_added, jnp.sum((mask & ~finite).astype(jnp.int32))
+
+
+def valid(buf: Buffer) -> jax.Array:
+    """``[C]`` bool, the rows in use."""
+    return jnp.arange(buf.capacity) < buf.count
+
+
+def sample_indices(key: jax.Array, buf: Buffer, batch: int) -> jax.Array:
+    """``[batch]`` uniform indices into the valid rows."""
+    return jax.random.randint(key, (batch,), 0, jnp.maximum(buf.count, 1))

@@ -1,0 +1,200 @@
+"""Configuration: static structure apart from vmappable hyperparameters.
+
+* ``SessionConfig`` is static (hashable, a compile-time constant): method, network widths,
+  history length, B, T, K, capacity, update counts. Changing it recompiles.
+* ``HyperParams`` is a pytree of scalars: threshold factors, W, beta, learning rates,
+  the HG-DAgger human model. ``vmap`` over it runs a grid in one compile.
+
+``validate`` raises a ``ValueError`` naming the field, the value and what is allowed, before
+anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rnd_dagger_jax import spaces
+
+METHODS = ("bc", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_dagger")
+TASK_METRICS = ("success", "return")
+
+
+@dataclasses.dataclass(frozen=True)
+class SessionConfig:
+    """Static configuration of one active-imitation session (one method, one env)."""
+
+    method: str
+    action_space: spaces.ActionSpace
+    n_envs: int = 16  # B: parallel envs per seed during collection
+    samples_per_iteration: int = 1000  # T: expert-labelled samples added per iteration
+    n_iterations: int = 5  # K
+    initial_steps: int = 100  # expert-driven steps of the B envs: N0 = B * initial_steps
+    capacity: Optional[int] = None  # None: N0 + K * T
+    chunk_steps: int = 16  # env steps per inner lax.scan of the collection loop
+    max_steps_per_iteration: Optional[int] = None  # None: 100 * ceil(T / B); a safety stop
+    policy_hidden: Tuple[int, ...] = (256, 256)
+    ensemble_size: int = 5  # N, used by ensemble_dagger only (others train one policy)
+    bc_updates: int = 1000  # gradient steps per iteration
+    bc_batch_size: int = 256
+    bc_from_scratch: bool = True  # retrain BC from a fresh init each iteration, or continue
+    rnd_hidden: int = 32
+    rnd_layers: int = 0
+    rnd_out: int = 64
+    history_length: int = 0  # past observations stacked into the RND input
+    rnd_updates: int = 1000
+    rnd_batch_size: int = 256
+    n_eval_episodes: int = 32
+    eval_steps: int = 200  # longest evaluation episode (steps)
+    task_metric: str = "success"  # "success" rate or undiscounted "return"
+    obs_size: Optional[int] = None  # None: taken from the env; else checked against it
+
+    @property
+    def n_members(self) -> int:
+        return self.ensemble_size if self.method == "ensemble_dagger" else 1
+
+    @property
+    def initial_size(self) -> int:
+        return self.n_envs * self.initial_steps
+
+    @property
+    def buffer_capacity(self) -> int:
+        if self.capacity is not None:
+            return self.capacity
+        return self.initial_size + self.collected_per_session
+
+    @property
+    def collected_per_session(self) -> int:
+        return 0 if self.method == "bc" else self.n_iterations * self.samples_per_iteration
+
+    @property
+    def step_cap(self) -> int:
+        if self.max_steps_per_iteration is not None:
+            return self.max_steps_per_iteration
+        return 100 * math.ceil(self.samples_per_iteration / self.n_envs)
+
+
+@struct.dataclass
+class HyperParams:
+    """Vmappable hyperparameters (every leaf a scalar array). Defaults: Table 4, RaceCar."""
+
+    lambda_factor: jax.Array = 2.0  # RND-DAgger: lambda = factor x mean RND error on D
+    min_expert_time: jax.Array = 0  # W, for every gated method (Table 3 adds it to baselines)
+    beta0: jax.Array = 0.5  # DAgger: expert drives a frame with probability beta0^(i-1)
+    lazy_beta_h_factor: jax.Array = 1.5  # Lazy-DAgger: beta_H = factor x mean discrepancy
+    lazy_divider: jax.Array = 2.0  # Lazy-DAgger: beta_R = beta_H / divider
+    ensemble_chi_factor: jax.Array = 1.5  # Ensemble-DAgger doubt threshold factor
+    ensemble_tau_factor: jax.Array = 1.5  # Ensemble-DAgger discrepancy threshold factor
+    hg_risk_threshold: jax.Array = 1.0  # simulated human: risk level that alarms it
+    hg_reaction_delay: jax.Array = 3  # frames of continuous risk before the human acts
+    bc_lr: jax.Array = 1e-3
+    rnd_lr: jax.Array = 1e-3
+
+    @staticmethod
+    def create(**kw) -> "HyperParams":
+        """Build with explicit dtypes (int32 counts, float32 values): no weak types."""
+        ints = {"min_expert_time", "hg_reaction_delay"}
+        base = dataclasses.asdict(HyperParams())
+        base.update(kw)
+        unknown = set(kw) - set(dataclasses.asdict(HyperParams()))
+        if unknown:
+            raise ValueError(
+                f"HyperParams: unknown field(s) {sorted(unknown)}; allowed: {sorted(base)}"
+            )
+        return HyperParams(
+            **{k: jnp.asarray(v, jnp.int32 if k in ints else jnp.float32) for k, v in base.items()}
+        )
+
+
+def _positive_int(cfg: SessionConfig, name: str, allow_zero: bool = False) -> None:
+    v = getattr(cfg, name)
+    ok = isinstance(v, int) and not isinstance(v, bool) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        rule = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"SessionConfig.{name} = {v!r} is invalid; allowed: an int {rule}")
+
+
+def validate_config(cfg: SessionConfig) -> None:
+    if cfg.method not in METHODS:
+        raise ValueError(
+            f"SessionConfig.method = {cfg.method!r} is not a known method; allowed: "
+            + ", ".join(METHODS)
+        )
+    spaces.validate_space(cfg.action_space)
+    for name in (
+        "n_envs", "samples_per_iteration", "n_iterations", "initial_steps", "chunk_steps",
+        "ensemble_size", "bc_updates", "bc_batch_size", "rnd_hidden", "rnd_out",
+        "rnd_updates", "rnd_batch_size", "n_eval_episodes", "eval_steps",
+    ):
+        _positive_int(cfg, name)
+    for name in ("rnd_layers", "history_length"):
+        _positive_int(cfg, name, allow_zero=True)
+    if not cfg.policy_hidden or any(
+        not isinstance(w, int) or w <= 0 for w in cfg.policy_hidden
+    ):
+        raise ValueError(
+            f"SessionConfig.policy_hidden = {cfg.policy_hidden!r} is invalid; allowed: "
+            "a non-empty tuple of positive ints"
+        )
+    if cfg.task_metric not in TASK_METRICS:
+        raise ValueError(
+            f"SessionConfig.task_metric = {cfg.task_metric!r} is invalid; allowed: "
+            + ", ".join(TASK_METRICS)
+        )
+    if cfg.max_steps_per_iteration is not None:
+        _positive_int(cfg, "max_steps_per_iteration")
+    need = cfg.initial_size + cfg.collected_per_session
+    if cfg.capacity is not None and (not isinstance(cfg.capacity, int) or cfg.capacity < need):
+        raise ValueError(
+            f"SessionConfig.capacity = {cfg.capacity!r} is too small; allowed: an int >= "
+            f"initial dataset + K x T = {cfg.initial_size} + {cfg.n_iterations} x "
+            f"{cfg.samples_per_iteration} = {need}"
+        )
+
+
+_FACTORS = (
+    "lambda_factor", "lazy_beta_h_factor", "ensemble_chi_factor", "ensemble_tau_factor",
+    "hg_risk_threshold", "bc_lr", "rnd_lr",
+)
+
+
+def validate_hyperparams(hp: HyperParams) -> None:
+    """Check concrete hyperparameters (a grid: every point). Traced values are skipped."""
+    import numpy as np
+
+    def values(name):
+        v = getattr(hp, name)
+        if isinstance(v, jax.core.Tracer):
+            return None
+        return np.asarray(v)
+
+    for name in _FACTORS:
+        v = values(name)
+        if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0)):
+            raise ValueError(
+                f"HyperParams.{name} = {v.tolist()!r} is invalid; allowed: finite values >= 0"
+            )
+    for name in ("bc_lr", "rnd_lr"):
+        v = values(name)
+        if v is not None and np.any(v <= 0):
+            raise ValueError(f"HyperParams.{name} = {v.tolist()!r} is invalid; allowed: > 0")
+    v = values("lazy_divider")
+    if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 1)):
+        raise ValueError(
+            f"HyperParams.lazy_divider = {v.tolist()!r} is invalid; allowed: finite values "
+            ">= 1 (beta_R = beta_H / divider must not exceed beta_H)"
+        )
+    v = values("beta0")
+    if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0) or np.any(v > 1)):
+        raise ValueError(f"HyperParams.beta0 = {v.tolist()!r} is invalid; allowed: 0 <= beta0 <= 1")
+    for name in ("min_expert_time", "hg_reaction_delay"):
+        v = values(name)
+        if v is not None and np.any(v < 0):
+            raise ValueError(
+                f"HyperParams.{name} = {v.tolist()!r} is invalid; allowed: an int >= 0"
+            )

@@ -1,0 +1,153 @@
+"""The gate of each method: who drives this frame, and is the frame labelled?
+
+Each gate is a small pure function ``(gate state, measures, thresholds) -> (gate state,
+expert_drives)`` over arrays of any shape (one entry per env). What a method adds to the
+dataset and what it costs the expert is fixed per method in ``METHOD_PROPERTIES``.
+
+The four gated methods (Lazy, Ensemble, HG and RND-DAgger) share one mechanism,
+``take_over_and_hold``: an intervention starts when the method's trigger fires and ends once
+the frames have been "calm" for W consecutive frames (the minimal expert time, which the
+paper's Table 3 also gives to the baselines).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class GateState:
+    expert_in_control: jax.Array  # [...] bool: the expert drove the previous frame
+    calm_frames: jax.Array  # [...] int32: consecutive calm frames inside the intervention
+    risky_frames: jax.Array  # [...] int32: consecutive risky frames (HG-DAgger's human)
+
+
+def init_gate(shape=()) -> GateState:
+    return GateState(
+        expert_in_control=jnp.zeros(shape, bool),
+        calm_frames=jnp.zeros(shape, jnp.int32),
+        risky_frames=jnp.zeros(shape, jnp.int32),
+    )
+
+
+def take_over_and_hold(gate: GateState, start: jax.Array, calm: jax.Array, w: jax.Array):
+    """Interventions with a minimal expert time ``W``.
+
+    The expert drives a frame when ``start`` fires, or when it drove the previous frame and
+    fewer than ``W`` consecutive calm frames have passed since the last non-calm one (for
+    W = 0: while the frame is not calm, which is Lazy-DAgger's hysteresis). Each calm
+    frame the expert drives counts towards ``W``; a non-calm frame resets the count. So
+    after an intervention's last non-calm frame the expert drives exactly ``W`` more
+    frames, unless ``start`` fires again, and the policy drives the frame after.
+    """
+    holding = gate.expert_in_control & (~calm | (gate.calm_frames < w))
+    expert = start | holding
+    calm_frames = jnp.where(expert & calm & ~start, gate.calm_frames + 1, 0)
+    return gate.replace(expert_in_control=expert, calm_frames=calm_frames.astype(jnp.int32)), expert
+
+
+def rnd_dagger_gate(gate: GateState, rnd_error: jax.Array, lam: jax.Array, w: jax.Array):
+    """RND-DAgger (Algorithm 3): the expert takes control when ``m_t > lambda`` and keeps it
+    until ``m`` has stayed at or under ``lambda`` for ``W`` consecutive frames.
+
+    Reading chosen (the text's, not the pseudo-code's letter): Algorithm 3 resets ``w`` to
+    0 whenever the policy drives, which would satisfy ``w < W`` at once and hand control
+    straight back to the expert; and it counts a switch whenever ``m_{t-1} <= lambda``,
+    also in the middle of an intervention. Here ``w`` counts in-distribution frames *of
+    the current intervention* only, and a context switch is a learner-to-expert transition
+    (counted by the rollout from ``expert_in_control``).
+    """
+    ood = rnd_error > lam
+    return take_over_and_hold(gate, start=ood, calm=~ood, w=w)
+
+
+def lazy_dagger_gate(gate, disc, beta_h, beta_r, w):
+    """Lazy-DAgger (Alg. "Lazy-DAgger's Condition", the simplified variant with the true
+    discrepancy): take over when ``d > beta_H``, hand back once ``d < beta_R`` (hysteresis),
+    held for ``W`` calm frames."""
+    return take_over_and_hold(gate, start=disc > beta_h, calm=disc < beta_r, w=w)
+
+
+def ensemble_dagger_gate(gate, doubt, disc, chi, tau, w):
+    """Ensemble-DAgger: the expert drives while ``doubt > chi or d > tau`` (plus W)."""
+    unsafe = (doubt > chi) | (disc > tau)
+    return take_over_and_hold(gate, start=unsafe, calm=~unsafe, w=w)
+
+
+def hg_dagger_gate(gate, risk, risk_threshold, reaction_delay, w):
+    """HG-DAgger with a simulated human who watches every frame.
+
+    Model: the env's privileged ``risk`` signal stands for what a human sees. The human
+    reacts once the risk has exceeded ``risk_threshold`` for more than ``reaction_delay``
+    consecutive frames (0: at once), takes control, and hands it back after ``W``
+    consecutive frames at or under the threshold.
+    """
+    risky = risk > risk_threshold
+    risky_frames = jnp.where(risky, gate.risky_frames + 1, 0).astype(jnp.int32)
+    gate = gate.replace(risky_frames=risky_frames)
+    return take_over_and_hold(gate, start=risky_frames > reaction_delay, calm=~risky, w=w)
+
+
+def dagger_gate(gate, key, beta):
+    """DAgger: the expert drives each frame with probability ``beta_i`` (per-frame mixing
+    of Alg. 1, line 8); every visited frame is labelled."""
+    expert = jax.random.bernoulli(key, beta, gate.expert_in_control.shape)
+    return gate.replace(expert_in_control=expert), expert
+
+
+def expert_gate(gate):
+    """The expert drives every frame (the initial dataset, the expert reference row)."""
+    expert = jnp.ones_like(gate.expert_in_control)
+    return gate.replace(expert_in_control=expert), expert
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodProperties:
+    collects: bool  # adds samples after the initial dataset
+    labels_all_frames: bool  # every visited frame is labelled (DAgger) vs expert-driven only
+    queries_every_frame: bool  # needs the expert's action at every frame (total expert time)
+    watched_every_frame: bool  # a human would have to watch every frame
+    uses_rnd: bool
+    uses_ensemble_doubt: bool
+
+
+METHOD_PROPERTIES = {
+    "bc": MethodProperties(False, False, False, False, False, False),
+    "dagger": MethodProperties(True, True, True, True, False, False),
+    "lazy_dagger": MethodProperties(True, False, True, True, False, False),
+    "ensemble_dagger": MethodProperties(True, False, True, True, False, True),
+    "hg_dagger": MethodProperties(True, False, False, True, False, False),
+    "rnd_dagger": MethodProperties(True, False, False, False, True, False),
+}
+
+
+@struct.dataclass
+class Measures:
+    """Per-env measures of one frame, ``[B]`` each."""
+
+    rnd_error: jax.Array  # RND-DAgger's OOD measure
+    discrepancy: jax.Array  # ||a_exp - pi(s)||^2 (Lazy, Ensemble)
+    doubt: jax.Array  # ensemble variance (Ensemble)
+    risk: jax.Array  # the env's privileged risk signal (HG's simulated human)
+
+
+def apply_gate(method: str, gate: GateState, m: Measures, th, hp, beta, key):
+    """Dispatch on the (static) method name: ``-> (gate state, expert_drives [B])``."""
+    w = hp.min_expert_time
+    if method == "rnd_dagger":
+        return rnd_dagger_gate(gate, m.rnd_error, th.lam, w)
+    if method == "lazy_dagger":
+        return lazy_dagger_gate(gate, m.discrepancy, th.beta_h, th.beta_r, w)
+    if method == "ensemble_dagger":
+        return ensemble_dagger_gate(gate, m.doubt, m.discrepancy, th.chi, th.tau, w)
+    if method == "hg_dagger":
+        return hg_dagger_gate(gate, m.risk, hp.hg_risk_threshold, hp.hg_reaction_delay, w)
+    if method == "dagger":
+        return dagger_gate(gate, key, beta)
+    if method == "expert":
+        return expert_gate(gate)
+    raise ValueError(f"no gate for method {method!r}")

@@ -1,0 +1,258 @@
+"""Gated collection: a ``lax.scan`` over the steps of B envs with the gate in its carry.
+
+One frame (``gated_step``): score the current state (RND error on the historic window,
+discrepancy and doubt against the expert's action, the env's risk), let the method's gate
+decide who drives, step the envs, auto-reset the finished ones, and emit the frame's sample
+with its label mask. ``collect`` runs chunks of ``chunk_steps`` frames in a
+``lax.while_loop`` until exactly T labelled samples have entered the buffer (extra samples
+of the last frame are dropped) or the step cap is hit; after that the envs of a seed are
+frozen, so the next iteration resumes from the exact frame where this one stopped.
+
+Auto-reset uses a pool of fresh reset states drawn once per chunk (one ``reset`` per env per
+chunk, not per step, since a physics reset can cost as much as a step).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rnd_dagger_jax import bc, gates, normalize, rnd, spaces
+from rnd_dagger_jax import buffer as buffer_lib
+from rnd_dagger_jax.config import SessionConfig
+from rnd_dagger_jax.thresholds import Thresholds
+
+
+@struct.dataclass
+class Learner:
+    """What a frame needs of the current learner."""
+
+    policy_params: Any  # [N, ...]
+    rnd: rnd.RNDState
+    stats: normalize.ObsStats
+    thresholds: Thresholds
+
+
+@struct.dataclass
+class RolloutCarry:
+    env_state: Any  # [B] env states
+    gate: gates.GateState  # [B]
+    history: jax.Array  # [B, H+1, obs_dim] the RND window, newest last
+    key: jax.Array
+
+
+@struct.dataclass
+class Counters:
+    """Cumulative over the session, per seed (int32 scalars)."""
+
+    context_switches: jax.Array  # learner-to-expert transitions
+    expert_frames: jax.Array  # frames the expert drove
+    total_expert_time: jax.Array  # frames on which an expert action was needed
+    watched_frames: jax.Array  # frames a human supervisor would have to watch
+    env_steps: jax.Array
+    rejected_nonfinite: jax.Array  # labelled frames refused by the buffer (NaN/inf)
+
+    @staticmethod
+    def zeros() -> "Counters":
+        z = jnp.zeros((), jnp.int32)
+        return Counters(z, z, z, z, z, z)
+
+
+class Frame(NamedTuple):
+    """What one frame emits, ``[B, ...]`` each."""
+
+    obs: jax.Array
+    action: jax.Array  # the expert's label
+    rnd_input: jax.Array
+    label: jax.Array  # bool: goes to the dataset
+    pos: jax.Array  # [B, 2] for pictures
+    expert: jax.Array  # bool: the expert drove
+    done: jax.Array  # bool: the episode ended on this frame
+
+
+def select(pred: jax.Array, on_true, on_false):
+    """Tree-wise ``where`` with ``pred [B]`` broadcast over trailing axes."""
+    def sel(a, b):
+        p = pred.reshape(pred.shape + (1,) * (a.ndim - pred.ndim))
+        return jnp.where(p, a, b)
+    return jax.tree.map(sel, on_true, on_false)
+
+
+class Rollout:
+    """Collection and evaluation for one (env, expert, static config)."""
+
+    def __init__(self, env, expert: Callable, cfg: SessionConfig, policy_net, rnd_target, rnd_predictor):
+        self.env, self.expert, self.cfg = env, expert, cfg
+        self.policy_net, self.rnd_target, self.rnd_predictor = policy_net, rnd_target, rnd_predictor
+        self.space = cfg.action_space
+        self.props = gates.METHOD_PROPERTIES[cfg.method]
+
+    # --- env plumbing -------------------------------------------------------------------
+    def reset_batch(self, key: jax.Array, n: int):
+        return jax.vmap(self.env.reset)(jax.random.split(key, n))
+
+    def step_batch(self, state, action):
+        return jax.vmap(self.env.step)(state, action)
+
+    def init_carry(self, key: jax.Array) -> RolloutCarry:
+        k_env, key = jax.random.split(key)
+        state = self.reset_batch(k_env, self.cfg.n_envs)
+        return RolloutCarry(
+            env_state=state,
+            gate=gates.init_gate((self.cfg.n_envs,)),
+            history=rnd.history_init(state.obs, self.cfg.history_length),
+            key=key,
+        )
+
+    def rnd_width(self, obs_dim: int) -> int:
+        return 0 if self.cfg.history_length == 0 else (self.cfg.history_length + 1) * obs_dim
+
+    # --- one frame ----------------------------------------------------------------------
+    def gated_step(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, reset_pool):
+        """One frame of the B envs. Returns ``(carry, frame, counter increments)``."""
+        state = carry.env_state
+        obs = state.obs  # [B, d]
+        n = obs.shape[0]
+        key, k_exp, k_gate = jax.random.split(carry.key, 3)
+
+        means = bc.member_means(self.policy_net, self.space, learner.policy_params,
+                                normalize.normalize(learner.stats, obs))  # [N, B, a]
+        mean = jnp.mean(means, axis=0)
+        a_pi = self.space.act(mean)
+        a_exp = jax.vmap(self.expert)(state, jax.random.split(k_exp, n))  # [B, a]
+
+        window = rnd.history_flat(carry.history)  # [B, (H+1) d]
+        if self.props.uses_rnd and method != "expert":
+            rnd_stats = normalize.tile(learner.stats, self.cfg.history_length + 1)
+            rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
+                                  normalize.normalize(rnd_stats, window))
+        else:
+            rnd_error = jnp.zeros((n,), jnp.float32)
+        risk = state.info["risk"] if method == "hg_dagger" else jnp.zeros((n,), jnp.float32)
+        measures = gates.Measures(
+            rnd_error=rnd_error,
+            discrepancy=spaces.discrepancy(a_exp, mean),
+            doubt=spaces.doubt(means),
+            risk=risk.astype(jnp.float32),
+        )
+        gate, expert = gates.apply_gate(method, carry.gate, measures, learner.thresholds, hp, beta, k_gate)
+
+        action = jnp.where(expert[:, None], a_exp, a_pi)
+        next_state = self.step_batch(state, action)
+        done = next_state.done > 0.5
+        next_state = select(done, reset_pool, next_state)
+        gate = select(done, gates.init_gate((n,)), gate)
+        history = rnd.history_push(carry.history, next_state.obs, done)
+
+        rnd_input = window if self.cfg.history_length > 0 else jnp.zeros((n, 0), jnp.float32)
+        labelled = expert | self.props.labels_all_frames if method != "expert" else expert
+        finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
+        frame = Frame(obs, a_exp, rnd_input, labelled & finite,
+                      jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
+                      expert, done)
+        n_expert = jnp.sum(expert.astype(jnp.int32))
+        inc = Counters(
+            context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),
+            expert_frames=n_expert,
+            total_expert_time=jnp.int32(n) if self.props.queries_every_frame else n_expert,
+            watched_frames=jnp.int32(n) if self.props.watched_every_frame else n_expert,
+            env_steps=jnp.int32(n),
+            rejected_nonfinite=jnp.sum((labelled & ~finite).astype(jnp.int32)),
+        )
+        return RolloutCarry(next_state, gate, history, key), frame, inc
+
+    # --- collection -----------------------------------------------------------------------
+    def collect(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
+                buf: buffer_lib.Buffer, counters: Counters, quota: int, step_cap: int):
+        """Collect until ``quota`` samples entered ``buf`` (or ``step_cap`` frames).
+
+        Returns ``(carry, buf, counters, steps)``.
+        """
+        start_count = buf.count
+        chunk = self.cfg.chunk_steps
+
+        def cond(c):
+            _, buf, _, added, steps = c
+            return (added < quota) & (steps < step_cap)
+
+        def body(c):
+            carry, buf, counters, added, steps = c
+            k_reset, key = jax.random.split(carry.key)
+            pool = self.reset_batch(k_reset, self.cfg.n_envs)
+            carry = carry.replace(key=key)
+
+            def frame_fn(fc, _):
+                carry, counters, added, steps = fc
+                active = (added < quota) & (steps < step_cap)
+                new_carry, frame, inc = self.gated_step(method, hp, learner, beta, carry, pool)
+                carry = select(active, new_carry, carry).replace(key=new_carry.key)
+                counters = jax.tree.map(lambda a, b: a + jnp.where(active, b, 0), counters, inc)
+                frame = frame._replace(label=frame.label & active)
+                added = added + jnp.sum(frame.label.astype(jnp.int32))
+                return (carry, counters, added, steps + active.astype(jnp.int32)), frame
+
+            (carry, counters, added, steps), frames = jax.lax.scan(
+                frame_fn, (carry, counters, added, steps), None, length=chunk)
+            flat = lambda x: x.reshape((-1,) + x.shape[2:])  # [chunk, B, ...] -> [chunk*B, ...]
+            buf, _, _ = buffer_lib.add(
+                buf, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
+                flat(frames.label), quota - (buf.count - start_count))
+            return carry, buf, counters, added, steps
+
+        zero = jnp.zeros((), jnp.int32)
+        carry, buf, counters, _, steps = jax.lax.while_loop(
+            cond, body, (carry, buf, counters, zero, zero))
+        return carry, buf, counters, steps
+
+    def trace(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, n_chunks: int):
+        """The frames of ``n_chunks * chunk_steps`` gated steps, for pictures: ``Frame`` of
+        ``[n_chunks * chunk, B, ...]``. Changes nothing in a session."""
+        def body(carry, _):
+            k_reset, key = jax.random.split(carry.key)
+            pool = self.reset_batch(k_reset, self.cfg.n_envs)
+            carry = carry.replace(key=key)
+            def frame_fn(c, _):
+                c, frame, _ = self.gated_step(method, hp, learner, beta, c, pool)
+                return c, frame
+            return jax.lax.scan(frame_fn, carry, None, length=self.cfg.chunk_steps)
+
+        _, frames = jax.lax.scan(body, carry, None, length=n_chunks)
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), frames)
+
+    # --- evaluation -----------------------------------------------------------------------
+    def evaluate(self, act_fn: Callable, key: jax.Array) -> jax.Array:
+        """Task performance of ``act_fn(state [E], key) -> action [E, a]`` alone on
+        ``n_eval_episodes`` fresh episodes (one each, at most ``eval_steps`` steps): the
+        success rate, or the mean undiscounted return."""
+        e = self.cfg.n_eval_episodes
+        k_reset, key = jax.random.split(key)
+        state = self.reset_batch(k_reset, e)
+
+        def body(c, k):
+            state, finished, ret, success = c
+            nxt = self.step_batch(state, act_fn(state, k))
+            live = ~finished
+            ret = ret + jnp.where(live, nxt.reward, 0.0)
+            done = nxt.done > 0.5
+            success = jnp.where(live & done, nxt.info["success"] if "success" in nxt.info else 0.0, success)
+            return (nxt, finished | done, ret, success), None
+
+        zeros = jnp.zeros((e,), jnp.float32)
+        (_, _, ret, success), _ = jax.lax.scan(
+            body, (state, jnp.zeros((e,), bool), zeros, zeros), jax.random.split(key, self.cfg.eval_steps))
+        return jnp.mean(success) if self.cfg.task_metric == "success" else jnp.mean(ret)
+
+    def policy_act_fn(self, learner: Learner):
+        def act(state, key):
+            return bc.act(self.policy_net, self.space, learner.policy_params,
+                          normalize.normalize(learner.stats, state.obs))
+        return act
+
+    def expert_act_fn(self):
+        def act(state, key):
+            n = state.obs.shape[0]
+            return jax.vmap(self.expert)(state, jax.random.split(key, n))
+        return act

@@ -1,0 +1,256 @@
+"""The DAgger loop: an initial dataset, then K iterations of collect / aggregate / retrain.
+
+``make_session(env, expert, cfg)`` returns a ``Session`` of pure functions:
+
+* ``init(hp, key) -> (state, metrics)``: expert-driven initial dataset D (N0 = B x
+  initial_steps samples), BC (and RND) trained on it, thresholds, evaluation: iteration 0;
+* ``iterate(hp, state) -> (state, metrics)``: one iteration of Algorithms 1-3: collect until
+  T labelled samples are aggregated into D, retrain BC (and the RND predictor), recompute the
+  thresholds as factor x mean(measure over D), evaluate the policy alone;
+* ``run(hp, key) -> (state, metrics [K+1])``: the whole session as one ``lax.scan``;
+* ``evaluate_expert(key)``: the expert-only reference row.
+
+Every function is jittable and vmappable: seeds are ``vmap`` over keys, a grid is ``vmap``
+over ``HyperParams``; ``run_seeds`` does both with a host loop that can checkpoint.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from rnd_dagger_jax import bc, gates, networks, normalize, rnd, spaces, thresholds
+from rnd_dagger_jax import buffer as buffer_lib
+from rnd_dagger_jax.config import HyperParams, SessionConfig, validate_config, validate_hyperparams
+from rnd_dagger_jax.rollout import Counters, Learner, Rollout, RolloutCarry
+
+
+@struct.dataclass
+class SessionState:
+    iteration: jax.Array  # [] int32: collection rounds done
+    key: jax.Array
+    policy: bc.TrainState  # [N members]
+    rnd: rnd.RNDState
+    stats: normalize.ObsStats
+    thresholds: thresholds.Thresholds
+    buffer: buffer_lib.Buffer
+    carry: RolloutCarry
+    counters: Counters
+
+
+@struct.dataclass
+class IterationMetrics:
+    """Per seed, after an iteration; counts are cumulative over the session."""
+
+    iteration: jax.Array
+    dataset_size: jax.Array
+    task_performance: jax.Array
+    context_switches: jax.Array
+    expert_frames: jax.Array
+    total_expert_time: jax.Array
+    watched_frames: jax.Array
+    env_steps: jax.Array
+    rejected_nonfinite: jax.Array
+    collection_steps: jax.Array  # frames of this iteration's collection (per env)
+    bc_loss: jax.Array
+    rnd_loss: jax.Array
+    thresholds: thresholds.Thresholds
+
+
+class Session(NamedTuple):
+    cfg: SessionConfig
+    init: Callable
+    iterate: Callable
+    run: Callable
+    evaluate_expert: Callable
+    trace: Callable
+    rollout: Rollout
+
+
+def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
+    """All checks that can be made before compiling. Returns the observation size."""
+    validate_config(cfg)
+    if hp is not None:
+        validate_hyperparams(hp)
+    state = jax.eval_shape(env.reset, jax.random.key(0))
+    if state.obs.ndim != 1:
+        raise ValueError(f"env.reset(key).obs has shape {state.obs.shape}; expected a flat [obs_dim] vector")
+    obs_dim = int(state.obs.shape[0])
+    if cfg.obs_size is not None and cfg.obs_size != obs_dim:
+        raise ValueError(
+            f"SessionConfig.obs_size = {cfg.obs_size} does not match the env's observation "
+            f"size {obs_dim}; allowed: {obs_dim} or None"
+        )
+    size = cfg.action_space.size
+    env_size = getattr(env, "action_size", size)
+    if env_size != size:
+        raise ValueError(
+            f"SessionConfig.action_space has size {size} but env.action_size is {env_size}"
+        )
+    a = jax.eval_shape(expert, state, jax.random.key(0))
+    if tuple(a.shape) != (size,):
+        raise ValueError(
+            f"expert(state, key) returned an action of shape {tuple(a.shape)}; expected "
+            f"({size},) for action_space {cfg.action_space}"
+        )
+    if cfg.method == "hg_dagger" and "risk" not in state.info:
+        raise ValueError("method 'hg_dagger' needs the env to provide state.info['risk']")
+    if cfg.task_metric == "success" and "success" not in state.info:
+        raise ValueError(
+            "SessionConfig.task_metric = 'success' needs state.info['success'] from the env; "
+            "allowed for this env: 'return'"
+        )
+    return obs_dim
+
+
+def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperParams] = None) -> Session:
+    """Build the session's pure functions. ``hp``, if given, is validated now too."""
+    obs_dim = validate(cfg, hp, env, expert)
+    space = cfg.action_space
+    props = gates.METHOD_PROPERTIES[cfg.method]
+    policy_net = networks.policy_network(cfg.policy_hidden, space.out_size)
+    rnd_target, rnd_predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
+    ro = Rollout(env, expert, cfg, policy_net, rnd_target, rnd_predictor)
+    rnd_in = (cfg.history_length + 1) * obs_dim
+    rnd_stats = lambda stats: normalize.tile(stats, cfg.history_length + 1)
+
+    def learner_of(s: SessionState) -> Learner:
+        return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+
+    def dataset_means(policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
+        valid = buffer_lib.valid(buf)
+        means = bc.member_means(policy_net, space, policy_params, normalize.normalize(stats, buf.obs))
+        disc = spaces.discrepancy(buf.action, jnp.mean(means, axis=0))
+        doubt = spaces.doubt(means)
+        if props.uses_rnd:
+            err = rnd.error(rnd_target, rnd_predictor, rnd_state,
+                            normalize.normalize(rnd_stats(stats), rnd.inputs(buf)))
+        else:
+            err = jnp.zeros_like(disc)
+        m = lambda v: thresholds.masked_mean(v, valid)
+        return thresholds.DatasetMeans(rnd_error=m(err), discrepancy=m(disc), doubt=m(doubt))
+
+    def learn(hp: HyperParams, s: SessionState, key: jax.Array):
+        """Aggregated D -> observation statistics, BC, RND predictor, thresholds."""
+        k_init, k_bc, k_rnd = jax.random.split(key, 3)
+        stats = normalize.compute_stats(s.buffer.obs, s.buffer.count)
+        policy = s.policy
+        if cfg.bc_from_scratch:
+            policy = bc.init_members(policy_net, k_init, obs_dim, cfg.n_members, hp.bc_lr)
+        policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
+                                   cfg.bc_updates, cfg.bc_batch_size)
+        rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
+        if props.uses_rnd:
+            rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
+                                            rnd_stats(stats), k_rnd, cfg.rnd_updates, cfg.rnd_batch_size)
+        th = thresholds.compute(hp, dataset_means(policy.params, rnd_state, stats, s.buffer))
+        s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
+        return s, jnp.mean(bc_loss), rnd_loss
+
+    def metrics_of(s: SessionState, perf, steps, bc_loss, rnd_loss) -> IterationMetrics:
+        c = s.counters
+        return IterationMetrics(
+            iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf,
+            context_switches=c.context_switches, expert_frames=c.expert_frames,
+            total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
+            env_steps=c.env_steps, rejected_nonfinite=c.rejected_nonfinite,
+            collection_steps=steps, bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
+        )
+
+    def init(hp: HyperParams, key: jax.Array):
+        k_carry, k_pol, k_rnd, k_learn, k_eval, key = jax.random.split(key, 6)
+        zero = jnp.zeros((), jnp.float32)
+        s = SessionState(
+            iteration=jnp.zeros((), jnp.int32),
+            key=key,
+            policy=bc.init_members(policy_net, k_pol, obs_dim, cfg.n_members, hp.bc_lr),
+            rnd=rnd.init(rnd_target, rnd_predictor, k_rnd, rnd_in, hp.rnd_lr),
+            stats=normalize.identity_stats(obs_dim),
+            thresholds=thresholds.Thresholds(zero, zero, zero, zero, zero),
+            buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
+            carry=ro.init_carry(k_carry),
+            counters=Counters.zeros(),
+        )
+        # The initial dataset: the expert drives; its cost is not part of the session's counts.
+        carry, buf, _, steps = ro.collect("expert", hp, learner_of(s), 1.0, s.carry, s.buffer,
+                                          s.counters, cfg.initial_size, cfg.initial_steps)
+        s = s.replace(carry=carry, buffer=buf)
+        s, bc_loss, rnd_loss = learn(hp, s, k_learn)
+        perf = ro.evaluate(ro.policy_act_fn(learner_of(s)), k_eval)
+        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
+
+    def iterate(hp: HyperParams, s: SessionState):
+        k_learn, k_eval, key = jax.random.split(s.key, 3)
+        s = s.replace(key=key)
+        steps = jnp.zeros((), jnp.int32)
+        bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
+        if props.collects:
+            # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
+            beta = hp.beta0 ** s.iteration.astype(jnp.float32)
+            carry, buf, counters, steps = ro.collect(
+                cfg.method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters,
+                cfg.samples_per_iteration, cfg.step_cap)
+            s = s.replace(carry=carry, buffer=buf, counters=counters)
+            s, bc_loss, rnd_loss = learn(hp, s, k_learn)
+        s = s.replace(iteration=s.iteration + 1)
+        perf = ro.evaluate(ro.policy_act_fn(learner_of(s)), k_eval)
+        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
+
+    def run(hp: HyperParams, key: jax.Array):
+        s, m0 = init(hp, key)
+        s, ms = jax.lax.scan(lambda s, _: iterate(hp, s), s, None, length=cfg.n_iterations)
+        return s, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), m0, ms)
+
+    def evaluate_expert(key: jax.Array):
+        return ro.evaluate(ro.expert_act_fn(), key)
+
+    def trace(hp: HyperParams, s: SessionState, n_chunks: int):
+        """Frames of a gated rollout from the session's current state (for pictures)."""
+        beta = hp.beta0 ** s.iteration.astype(jnp.float32)
+        method = cfg.method if props.collects else "expert"
+        return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
+
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro)
+
+
+def seed_keys(seed: int, n_seeds: int) -> jax.Array:
+    """Typed keys ``[n_seeds]``; seed ``i``'s key does not depend on ``n_seeds``."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n_seeds))
+
+
+def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
+              callback: Optional[Callable[[int, Any, Any], None]] = None,
+              state: Any = None, start_iteration: int = 0):
+    """All seeds vmapped in one compiled init and one compiled iteration (donated state).
+
+    The host loop between iterations only calls ``callback(i, state, metrics)`` (progress
+    bars, checkpoints). Pass ``state``/``start_iteration`` to resume. Returns the final state
+    and the list of per-iteration metrics (``[n_seeds]`` leaves).
+    """
+    init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
+    step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)), donate_argnums=(1,))
+    history = []
+    if state is None:
+        state, m = init(hp, keys)
+        history.append(m)
+        if callback is not None:
+            callback(0, state, m)
+        start_iteration = 0
+    for i in range(start_iteration, session.cfg.n_iterations):
+        state, m = step(hp, state)
+        history.append(m)
+        if callback is not None:
+            callback(i + 1, state, m)
+    return state, history
+
+
+def metrics_to_numpy(history) -> dict:
+    """Stack per-iteration metrics into numpy arrays ``[iterations, seeds]``."""
+    stacked = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *history)
+    out = {k: v for k, v in vars(stacked).items() if k != "thresholds"}
+    out.update({f"threshold_{k}": v for k, v in vars(stacked.thresholds).items()})
+    return out
