@@ -53,12 +53,13 @@ class Counters:
     total_expert_time: jax.Array  # frames on which an expert action was needed
     watched_frames: jax.Array  # frames a human supervisor would have to watch
     env_steps: jax.Array
+    episodes: jax.Array  # episodes that ended during collection
     rejected_nonfinite: jax.Array  # labelled frames refused by the buffer (NaN/inf)
 
     @staticmethod
     def zeros() -> "Counters":
         z = jnp.zeros((), jnp.int32)
-        return Counters(z, z, z, z, z, z)
+        return Counters(z, z, z, z, z, z, z)
 
 
 class Frame(NamedTuple):
@@ -160,6 +161,7 @@ class Rollout:
             total_expert_time=jnp.int32(n) if self.props.queries_every_frame else n_expert,
             watched_frames=jnp.int32(n) if self.props.watched_every_frame else n_expert,
             env_steps=jnp.int32(n),
+            episodes=jnp.sum(done.astype(jnp.int32)),
             rejected_nonfinite=jnp.sum((labelled & ~finite).astype(jnp.int32)),
         )
         return RolloutCarry(next_state, gate, history, key), frame, inc

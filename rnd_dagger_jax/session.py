@@ -54,6 +54,7 @@ class IterationMetrics:
     total_expert_time: jax.Array
     watched_frames: jax.Array
     env_steps: jax.Array
+    episodes: jax.Array
     rejected_nonfinite: jax.Array
     collection_steps: jax.Array  # frames of this iteration's collection (per env)
     bc_loss: jax.Array
@@ -157,7 +158,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf,
             context_switches=c.context_switches, expert_frames=c.expert_frames,
             total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
-            env_steps=c.env_steps, rejected_nonfinite=c.rejected_nonfinite,
+            env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
             collection_steps=steps, bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
         )
 

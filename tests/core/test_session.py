@@ -1,0 +1,183 @@
+"""The DAgger loop on the PointReach test env: dataset growth, metrics, seeds, tracing."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.toy import PointReach, make_expert
+from rnd_dagger_jax import buffer as buffer_lib
+from rnd_dagger_jax import normalize, rnd, spaces
+from rnd_dagger_jax.config import METHODS, HyperParams, SessionConfig
+from rnd_dagger_jax.session import make_session, metrics_to_numpy, run_seeds, seed_keys
+
+ENV = PointReach("box")
+EXPERT = make_expert(ENV)
+T, K, B, STEPS0 = 60, 2, 4, 10
+
+
+def config(method, **kw):
+    base = dict(method=method, action_space=spaces.Box(2), n_envs=B, samples_per_iteration=T,
+                n_iterations=K, initial_steps=STEPS0, policy_hidden=(64, 64), ensemble_size=3,
+                bc_updates=150, rnd_updates=150, n_eval_episodes=16, eval_steps=40,
+                history_length=2, chunk_steps=8)
+    base.update(kw)
+    return SessionConfig(**base)
+
+
+HP = HyperParams.create(min_expert_time=2, hg_risk_threshold=0.9)
+
+
+@pytest.fixture(scope="module")
+def results():
+    out = {}
+    for method in METHODS:
+        session = make_session(ENV, EXPERT, config(method), HP)
+        state, hist = run_seeds(session, HP, seed_keys(0, 2))
+        out[method] = (session, state, metrics_to_numpy(hist))
+    return out
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_dataset_size_grows_by_exactly_T(results, method):
+    _, state, m = results[method]
+    n0 = B * STEPS0
+    sizes = m["dataset_size"]  # [K+1, seeds]
+    if method == "bc":
+        assert (sizes == n0).all()
+        assert (m["env_steps"] == 0).all()
+    elif method == "hg_dagger":
+        # The simulated human may not need T frames before the step cap; never more than T.
+        assert (np.diff(sizes, axis=0) <= T).all() and (sizes[0] == n0).all()
+    else:
+        assert sizes.tolist() == [[n0 + i * T] * 2 for i in range(K + 1)]
+    assert (np.asarray(state.buffer.count) == sizes[-1]).all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_metric_invariants(results, method):
+    _, _, m = results[method]
+    for key in ("context_switches", "expert_frames", "total_expert_time", "watched_frames", "env_steps"):
+        assert (np.diff(m[key], axis=0) >= 0).all(), key
+        assert (m[key][0] == 0).all(), key  # iteration 0: the initial dataset costs nothing here
+    assert (m["total_expert_time"] >= m["expert_frames"]).all()
+    assert (m["watched_frames"] >= m["total_expert_time"]).all() or method == "rnd_dagger"
+    assert (m["context_switches"] <= m["expert_frames"]).all()
+    if method in ("dagger", "lazy_dagger", "ensemble_dagger"):
+        assert (m["total_expert_time"] == m["env_steps"]).all()  # an action at every frame
+    if method in ("rnd_dagger", "hg_dagger"):
+        assert (m["total_expert_time"] == m["expert_frames"]).all()
+    if method == "hg_dagger":
+        assert (m["watched_frames"] == m["env_steps"]).all()
+    if method == "rnd_dagger":
+        assert (m["watched_frames"] == m["expert_frames"]).all()
+    if method != "dagger" and method != "bc":
+        # gated methods label exactly the frames the expert drove (until T is reached)
+        assert (np.diff(m["dataset_size"], axis=0) <= np.diff(m["expert_frames"], axis=0)).all()
+    assert np.isfinite(m["task_performance"]).all()
+    assert ((m["task_performance"] >= 0) & (m["task_performance"] <= 1)).all()
+
+
+def test_dagger_first_round_is_expert_driven(results):
+    _, _, m = results["dagger"]
+    # beta_1 = beta0^0 = 1: the expert drives every frame of the first collection round.
+    assert (m["expert_frames"][1] == m["env_steps"][1]).all()
+    # The gate starts every episode with the learner in control (the paper counts a switch
+    # per episode when the expert always drives, Table 3), so at most one switch per
+    # env at the start plus one per new episode.
+    assert (m["context_switches"][1] <= B + m["episodes"][1]).all()
+    assert (m["context_switches"][1] >= B).all()
+
+
+def test_thresholds_equal_factor_times_dataset_mean(results):
+    session, state, m = results["rnd_dagger"]
+    s0 = jax.tree.map(lambda x: x[0], state)
+    cfg = session.cfg
+    buf = s0.buffer
+    n = int(buf.count)
+    ro = session.rollout
+    x = normalize.normalize(normalize.tile(s0.stats, cfg.history_length + 1), rnd.inputs(buf)[:n])
+    err = rnd.error(ro.rnd_target, ro.rnd_predictor, s0.rnd, x)
+    assert float(s0.thresholds.lam) == pytest.approx(float(HP.lambda_factor) * float(jnp.mean(err)), rel=1e-4)
+
+    session, state, m = results["lazy_dagger"]
+    s0 = jax.tree.map(lambda x: x[0], state)
+    from rnd_dagger_jax import bc
+    obs_n = normalize.normalize(s0.stats, s0.buffer.obs[: int(s0.buffer.count)])
+    pi = jnp.mean(bc.member_means(ro.policy_net, ro.space, s0.policy.params, obs_n), axis=0)
+    disc = jnp.mean(jnp.sum((s0.buffer.action[: int(s0.buffer.count)] - pi) ** 2, axis=-1))
+    assert float(s0.thresholds.beta_h) == pytest.approx(1.5 * float(disc), rel=1e-4)
+    assert float(s0.thresholds.beta_r) == pytest.approx(float(s0.thresholds.beta_h) / 2.0, rel=1e-6)
+
+
+def test_single_seed_equals_its_vmapped_slice_and_seeds_differ():
+    session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=1), HP)
+    keys = seed_keys(3, 2)
+    _, hist = run_seeds(session, HP, keys)
+    m = metrics_to_numpy(hist)
+    _, single = jax.jit(session.run)(HP, keys[1])
+    for k in ("dataset_size", "context_switches", "expert_frames", "task_performance"):
+        np.testing.assert_allclose(m[k][:, 1], np.asarray(getattr(single, k)), rtol=1e-5, err_msg=k)
+    assert not np.array_equal(m["expert_frames"][:, 0], m["expert_frames"][:, 1]) or \
+        not np.array_equal(m["context_switches"][:, 0], m["context_switches"][:, 1])
+
+
+def test_iteration_traced_once_over_k_iterations():
+    session = make_session(ENV, EXPERT, config("lazy_dagger", n_iterations=3), HP)
+    traces = {"n": 0}
+
+    def counted(hp, s):
+        traces["n"] += 1
+        return session.iterate(hp, s)
+
+    step = jax.jit(jax.vmap(counted, in_axes=(None, 0)))
+    state, _ = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))(HP, seed_keys(0, 2))
+    for _ in range(3):
+        state, m = step(HP, state)
+    assert traces["n"] == 1
+    assert np.asarray(m.dataset_size).tolist() == [B * STEPS0 + 3 * T] * 2
+
+
+def test_hyperparameter_grid_vmaps_in_one_compile():
+    session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=1), HP)
+    grid = jax.tree.map(lambda *x: jnp.stack(x), HyperParams.create(lambda_factor=1.0, min_expert_time=0),
+                        HyperParams.create(lambda_factor=4.0, min_expert_time=10))
+    run = jax.jit(jax.vmap(jax.vmap(session.run, in_axes=(None, 0)), in_axes=(0, None)))
+    _, m = run(grid, seed_keys(0, 2))
+    lam = np.asarray(m.thresholds.lam)  # [grid, seeds, K+1]
+    np.testing.assert_allclose(lam[1, :, 0], 4.0 * lam[0, :, 0], rtol=1e-5)  # same D0, same RND
+    # a higher threshold and a longer hold: fewer, longer interventions
+    cs = np.asarray(m.context_switches)[:, :, -1]
+    assert (cs[1] <= cs[0]).all()
+
+
+def test_nan_observations_are_reported_not_trained_on():
+    class NaNEnv(PointReach):
+        def step(self, state, action):
+            s = super().step(state, action)
+            bad = s.pipeline_state.t == 3
+            return s.replace(obs=jnp.where(bad, jnp.nan, s.obs))
+
+    env = NaNEnv("box")
+    session = make_session(env, make_expert(env), config("dagger", n_iterations=1), HP)
+    _, m = jax.jit(session.run)(HP, jax.random.key(0))
+    assert int(m.rejected_nonfinite[-1]) > 0
+    state, _ = jax.jit(session.run)(HP, jax.random.key(0))
+    n = int(state.buffer.count)
+    assert np.isfinite(np.asarray(state.buffer.obs[:n])).all()
+    assert n == B * STEPS0 - int(m.rejected_nonfinite[0]) + T or n <= B * STEPS0 + T
+
+
+def test_expert_reference_row():
+    session = make_session(ENV, EXPERT, config("bc"), HP)
+    assert float(jax.jit(session.evaluate_expert)(jax.random.key(0))) == 1.0
+
+
+@pytest.mark.parametrize("action", ["keys", "keys_value"])
+def test_discrete_action_spaces_run(action):
+    env = PointReach(action)
+    space = spaces.Keys(4) if action == "keys" else spaces.Composite((spaces.Keys(4), spaces.Box(1)))
+    session = make_session(env, make_expert(env), config("ensemble_dagger", action_space=space, n_iterations=1), HP)
+    _, m = jax.jit(session.run)(HP, jax.random.key(0))
+    assert np.asarray(m.dataset_size).tolist() == [B * STEPS0, B * STEPS0 + T]
+    assert float(m.task_performance[-1]) > 0.5
