@@ -1,0 +1,98 @@
+"""Bad input: a ValueError naming the field, the value and what is allowed, before compiling."""
+
+import jax.numpy as jnp
+import pytest
+
+from envs.toy import PointReach, make_expert
+from rnd_dagger_jax import spaces
+from rnd_dagger_jax.config import HyperParams, SessionConfig
+from rnd_dagger_jax.session import make_session
+
+ENV = PointReach("box")
+EXPERT = make_expert(ENV)
+
+
+def cfg(**kw):
+    base = dict(method="rnd_dagger", action_space=spaces.Box(2), n_envs=4,
+                samples_per_iteration=50, n_iterations=2, initial_steps=10)
+    base.update(kw)
+    return SessionConfig(**base)
+
+
+def error_of(config=None, hp=None, env=ENV, expert=EXPERT):
+    with pytest.raises(ValueError) as e:
+        make_session(env, expert, config or cfg(), hp)
+    return str(e.value)
+
+
+def test_unknown_method():
+    assert error_of(cfg(method="rnd-dagger")) == (
+        "SessionConfig.method = 'rnd-dagger' is not a known method; allowed: bc, dagger, "
+        "lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
+
+
+@pytest.mark.parametrize("value", [0, -5])
+def test_non_positive_T(value):
+    assert error_of(cfg(samples_per_iteration=value)) == (
+        f"SessionConfig.samples_per_iteration = {value} is invalid; allowed: an int > 0")
+
+
+def test_negative_W():
+    assert error_of(hp=HyperParams.create(min_expert_time=-1)) == (
+        "HyperParams.min_expert_time = -1 is invalid; allowed: an int >= 0")
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan")])
+def test_negative_or_nan_factor(value):
+    msg = error_of(hp=HyperParams.create(lambda_factor=value))
+    assert msg.startswith("HyperParams.lambda_factor = ")
+    assert msg.endswith("is invalid; allowed: finite values >= 0")
+
+
+def test_grid_with_one_bad_point_is_refused():
+    hp = HyperParams.create(ensemble_tau_factor=jnp.array([1.0, -2.0]))
+    assert error_of(hp=hp) == (
+        "HyperParams.ensemble_tau_factor = [1.0, -2.0] is invalid; allowed: finite values >= 0")
+
+
+def test_lazy_divider_below_one():
+    assert "HyperParams.lazy_divider = 0.5 is invalid" in error_of(hp=HyperParams.create(lazy_divider=0.5))
+
+
+def test_capacity_too_small():
+    assert error_of(cfg(capacity=100)) == (
+        "SessionConfig.capacity = 100 is too small; allowed: an int >= initial dataset + "
+        "K x T = 40 + 2 x 50 = 140")
+
+
+def test_expert_action_of_wrong_shape():
+    bad = lambda state, key: jnp.zeros((3,))
+    assert error_of(expert=bad) == (
+        "expert(state, key) returned an action of shape (3,); expected (2,) for "
+        "action_space Box(size=2)")
+
+
+def test_observation_size_mismatch():
+    assert error_of(cfg(obs_size=17)) == (
+        "SessionConfig.obs_size = 17 does not match the env's observation size 4; allowed: 4 or None")
+
+
+def test_action_space_size_mismatch():
+    assert error_of(cfg(action_space=spaces.Keys(4))) == (
+        "SessionConfig.action_space has size 4 but env.action_size is 2")
+
+
+def test_unknown_hyperparameter():
+    with pytest.raises(ValueError, match=r"HyperParams: unknown field\(s\) \['lamda_factor'\]"):
+        HyperParams.create(lamda_factor=2.0)
+
+
+def test_env_rejects_wrong_action_shape():
+    import jax
+    s = ENV.reset(jax.random.key(0))
+    with pytest.raises(ValueError, match=r"PointReach.step: action has shape \(3,\), expected \(2,\)"):
+        ENV.step(s, jnp.zeros(3))
+
+
+def test_bad_space():
+    assert error_of(cfg(action_space="box")).startswith("action_space = 'box' is not an action space")
