@@ -198,7 +198,7 @@ class Rollout:
 
             (carry, counters, added, steps), frames = jax.lax.scan(
                 frame_fn, (carry, counters, added, steps), None, length=chunk)
-            flat = lambda x: x.reshape((-1,) + x.shape[2:])  # [chunk, B, ...] -> [chunk*B, ...]
+            flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])  # [chunk*B, ...]
             buf, _, _ = buffer_lib.add(
                 buf, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
                 flat(frames.label), quota - (buf.count - start_count))
