@@ -121,6 +121,10 @@ class Track:
     cell_centreline: np.ndarray  # [nx * ny, Kc] int32 indices into cl_a (C = the dummy)
 
 
+def _cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
 def _unit(v):
     return v / np.linalg.norm(v)
 
@@ -140,7 +144,7 @@ def _pieces():
     for i in range(n):
         d_in = _unit(v[i] - v[i - 1])
         d_out = _unit(v[(i + 1) % n] - v[i])
-        turn = float(np.sign(np.cross(d_in, d_out)))
+        turn = float(np.sign(_cross(d_in, d_out)))
         theta = math.acos(float(np.clip(d_in @ d_out, -1.0, 1.0)))
         r = RADII[i]
         tan_len = r * math.tan(theta / 2.0)
@@ -266,7 +270,7 @@ def _curvature(p: np.ndarray) -> np.ndarray:
     ab = np.linalg.norm(b - a, axis=1)
     bc = np.linalg.norm(cc - b, axis=1)
     ca = np.linalg.norm(a - cc, axis=1)
-    area2 = np.abs(np.cross(b - a, cc - a))
+    area2 = np.abs(_cross(b - a, cc - a))
     return 2.0 * area2 / np.maximum(ab * bc * ca, 1e-9)
 
 
