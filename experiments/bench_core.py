@@ -1,0 +1,152 @@
+"""Core benchmark on the PointReach test env.
+
+1. One whole RND-DAgger session for 8 seeds in one ``jit(vmap(run))`` against the same 8
+   seeds run one after another through the single-seed ``jit(run)`` in the same process
+   (compilation excluded from both; first calls reported apart), for a small
+   (64x64) and the paper-size (256x256) policy.
+2. The gated collection rollout (policy, expert, RND measure, gate, history window, auto-reset,
+   buffer writes) against a plain policy rollout of the same number of frames (policy and
+   auto-reset only).
+
+    python -m experiments.bench_core [--seeds 8] [--out results/bench_core.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.toy import PointReach, make_expert
+from rnd_dagger_jax import bc, normalize, spaces
+from rnd_dagger_jax.config import HyperParams, SessionConfig
+from rnd_dagger_jax.rollout import Counters, select
+from rnd_dagger_jax.session import make_session, seed_keys
+
+
+def timed(fn, *args, repeats=3):
+    """Best wall time of ``repeats`` calls (after one warm-up call, which compiles)."""
+    out = fn(*args)
+    jax.block_until_ready(out)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_seeds(n_seeds: int, policy_hidden) -> dict:
+    """Seeds vmapped (``run_seeds``: one compiled vmapped init and iteration) against the
+    same seeds one after another through the single-seed compiled init and iteration."""
+    env = PointReach("box")
+    cfg = SessionConfig(method="rnd_dagger", action_space=spaces.Box(2), n_envs=16,
+                        samples_per_iteration=400, n_iterations=4, initial_steps=20,
+                        policy_hidden=policy_hidden, bc_updates=300, rnd_updates=300,
+                        n_eval_episodes=64, eval_steps=40, history_length=2)
+    hp = HyperParams.create(min_expert_time=5)
+    session = make_session(env, make_expert(env), cfg, hp)
+    keys = seed_keys(0, n_seeds)
+    init1, iter1 = jax.jit(session.init), jax.jit(session.iterate)
+    initv = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
+    iterv = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)))
+
+    def loop(init, it, key):
+        s, m = init(hp, key)
+        for _ in range(cfg.n_iterations):
+            s, m = it(hp, s)
+        return m
+
+    t = time.perf_counter()
+    jax.block_until_ready(loop(init1, iter1, keys[0]))
+    compile_single = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(loop(initv, iterv, keys))
+    compile_vmapped = time.perf_counter() - t
+    one = timed(loop, init1, iter1, keys[0], repeats=2)
+    seq = timed(lambda: [loop(init1, iter1, k) for k in keys], repeats=1)
+    vm = timed(loop, initv, iterv, keys, repeats=2)
+    return {"seeds": n_seeds, "policy_hidden": list(policy_hidden), "one_seed_s": one,
+            "sequential_s": seq, "vmapped_s": vm, "vmapped_over_one_seed": vm / one,
+            "sequential_over_vmapped": seq / vm,
+            "first_call_single_s": compile_single, "first_call_vmapped_s": compile_vmapped}
+
+
+def bench_rollout(n_envs: int, frames: int) -> dict:
+    env = PointReach("box")
+    cfg = SessionConfig(method="rnd_dagger", action_space=spaces.Box(2), n_envs=n_envs,
+                        samples_per_iteration=n_envs * frames, n_iterations=1, initial_steps=20,
+                        max_steps_per_iteration=frames, bc_updates=10, rnd_updates=10,
+                        history_length=2, chunk_steps=16)
+    # lambda = +inf-like factor: the learner drives every frame, as in the plain rollout
+    hp = HyperParams.create(lambda_factor=1e9, min_expert_time=5)
+    session = make_session(env, make_expert(env), cfg, hp)
+    state, _ = jax.jit(session.init)(hp, jax.random.key(0))
+    ro = session.rollout
+    from rnd_dagger_jax.rollout import Learner
+
+    lrn = Learner(state.policy.params, state.rnd, state.stats, state.thresholds)
+
+    @jax.jit
+    def gated(carry, buf):
+        return ro.collect("rnd_dagger", hp, lrn, 1.0, carry, buf, Counters.zeros(),
+                          cfg.samples_per_iteration, frames)
+
+    @jax.jit
+    def plain(carry):
+        def chunk(c, _):
+            k_reset, key = jax.random.split(c.key)
+            pool = ro.reset_batch(k_reset, n_envs)
+            def frame(es, _):
+                a = bc.act(ro.policy_net, ro.space, lrn.policy_params, normalize.normalize(lrn.stats, es.obs))
+                nxt = ro.step_batch(es, a)
+                return select(nxt.done > 0.5, pool, nxt), nxt.reward
+            es, r = jax.lax.scan(frame, c.env_state, None, length=cfg.chunk_steps)
+            return c.replace(env_state=es, key=key), r
+        return jax.lax.scan(chunk, carry, None, length=frames // cfg.chunk_steps)
+
+    t_gated = timed(gated, state.carry, state.buffer)
+    t_plain = timed(plain, state.carry)
+    return {"n_envs": n_envs, "frames": frames, "gated_s": t_gated, "plain_s": t_plain,
+            "gated_over_plain": t_gated / t_plain,
+            "gated_env_steps_per_s": n_envs * frames / t_gated,
+            "plain_env_steps_per_s": n_envs * frames / t_plain}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    args = p.parse_args()
+    if args.seeds <= 0:
+        p.error(f"--seeds = {args.seeds}: allowed values are ints >= 1")
+    dev = jax.devices()[0]
+    info = {"jax_version": jax.__version__, "device": f"{dev.platform}: {dev.device_kind}",
+            "cpu_count": __import__("os").cpu_count(), "python": platform.python_version()}
+    print(f"jax {info['jax_version']} on {info['device']} ({info['cpu_count']} CPU cores)")
+    seeds = [bench_seeds(args.seeds, h) for h in ((64, 64), (256, 256))]
+    for r in seeds:
+        print(f"session, policy {r['policy_hidden']}, {args.seeds} seeds: one seed {r['one_seed_s']:.2f} s, "
+              f"{args.seeds} sequential {r['sequential_s']:.2f} s, vmapped {r['vmapped_s']:.2f} s "
+              f"-> vmapped / one seed = {r['vmapped_over_one_seed']:.2f}x, sequential / vmapped = "
+              f"{r['sequential_over_vmapped']:.2f}x (first calls, compile included: single "
+              f"{r['first_call_single_s']:.1f} s, vmapped {r['first_call_vmapped_s']:.1f} s)")
+    rollouts = [bench_rollout(b, 512) for b in (16, 256)]
+    for r in rollouts:
+        print(f"rollout B={r['n_envs']} x {r['frames']} frames: gated {r['gated_s']*1e3:.1f} ms, "
+              f"plain {r['plain_s']*1e3:.1f} ms -> gated / plain = {r['gated_over_plain']:.2f}x "
+              f"({r['gated_env_steps_per_s']:.3g} vs {r['plain_env_steps_per_s']:.3g} env steps/s)")
+    result = {**info, "session": seeds, "rollout": rollouts}
+    if args.out:
+        import pathlib
+        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(args.out).write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
