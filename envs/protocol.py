@@ -123,8 +123,7 @@ class GymnaxAdapter:
         inner = state.pipeline_state
         key, sub = jax.random.split(inner.key)
         step = getattr(self._env, "step_env", None) or self._env.step
-        act = action if self._action_size != 1 or action.ndim == 0 else action[0]
-        obs, env_state, reward, done, info = step(sub, inner.env_state, act, self._params)
+        obs, env_state, reward, done, info = step(sub, inner.env_state, action, self._params)
         success = jnp.asarray(info.get("success", 0.0), jnp.float32) if isinstance(info, dict) else 0.0
         return state.replace(
             pipeline_state=_GymnaxState(env_state, key),
