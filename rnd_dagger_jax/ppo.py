@@ -15,7 +15,7 @@ The policy is a tanh-squashed Gaussian (as in Brax's PPO): the network gives a m
 a softplus scale for a pre-tanh sample ``u``, the action is ``tanh(u)`` in (-1, 1), and
 the deterministic action is ``tanh(mean)``. Ratios use the log-density of ``u`` (the
 tanh Jacobian cancels). Observations are normalised with running statistics of every
-observation the rollouts have seen.
+observation the rollouts have seen (updated after each update's epochs).
 
 This module knows nothing of any particular env.
 """
@@ -33,8 +33,8 @@ from flax import struct
 
 _ACTIVATIONS = {"swish": nn.swish, "tanh": nn.tanh, "relu": nn.relu, "elu": nn.elu}
 _MIN_SCALE = 1e-3
-_OBS_CLIP = 10.0
-_VAR_EPS = 1e-6
+OBS_CLIP = 10.0
+VAR_EPS = 1e-6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,8 +186,8 @@ def update_stats(stats: RunningStats, obs: jax.Array) -> RunningStats:
 
 def normalize(stats: RunningStats, obs: jax.Array) -> jax.Array:
     """``obs: [..., obs_dim]`` standardised and clipped to +-10."""
-    z = (obs - stats.mean) / jnp.sqrt(stats.var + _VAR_EPS)
-    return jnp.clip(z, -_OBS_CLIP, _OBS_CLIP)
+    z = (obs - stats.mean) / jnp.sqrt(stats.var + VAR_EPS)
+    return jnp.clip(z, -OBS_CLIP, OBS_CLIP)
 
 
 # ------------------------------------------------------------------------- acting helpers
@@ -285,9 +285,14 @@ def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None)
         frac = 1.0 - (count // steps_per_update) / config.num_updates
         return config.lr * frac
 
-    optimizer = optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm),
-        optax.adam(lr_schedule, eps=1e-5),
+    # Policy and value gradients are clipped apart: value errors grow with the scale of
+    # the returns and would otherwise shrink every policy step through a shared clip.
+    def network_optimizer():
+        return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr_schedule, eps=1e-5))
+
+    optimizer = optax.multi_transform(
+        {"policy": network_optimizer(), "value": network_optimizer()},
+        {"policy": "policy", "value": "value"},
     )
 
     def obs_input(stats, obs):
@@ -377,9 +382,7 @@ def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None)
             config.gamma, config.gae_lambda,
         )
         params = runner.params
-        stats = params["obs_stats"]
-        if config.normalize_obs:
-            stats = update_stats(stats, jnp.reshape(traj.obs, (-1, obs_size)))
+        stats = params["obs_stats"]  # the statistics the rollout acted with
 
         flat = jax.tree.map(lambda a: jnp.reshape(a, (config.batch_size,) + a.shape[2:]), (traj, adv, targets))
 
@@ -409,6 +412,10 @@ def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None)
         (net, opt_state), aux = jax.lax.scan(
             epoch, (net, runner.opt_state), jax.random.split(k_epochs, config.update_epochs)
         )
+        # New statistics only after the epochs, so that the losses see the inputs the
+        # behaviour policy saw (ratios start at exactly 1).
+        if config.normalize_obs:
+            stats = update_stats(stats, jnp.reshape(traj.obs, (-1, obs_size)))
         params = {**net, "obs_stats": stats}
         runner = runner.replace(params=params, opt_state=opt_state, key=key)
 
