@@ -34,7 +34,8 @@ class SessionConfig:
     n_envs: int = 16  # B: parallel envs per seed during collection
     samples_per_iteration: int = 1000  # T: expert-labelled samples added per iteration
     n_iterations: int = 5  # K
-    initial_steps: int = 100  # expert-driven steps of the B envs: N0 = B * initial_steps
+    initial_steps: int = 100  # expert-driven steps of the initial dataset
+    initial_envs: Optional[int] = None  # envs driven by the expert for D0 (None: n_envs)
     capacity: Optional[int] = None  # None: N0 + K * T
     chunk_steps: int = 16  # env steps per inner lax.scan of the collection loop
     max_steps_per_iteration: Optional[int] = None  # None: 100 * ceil(T / B); a safety stop
@@ -60,7 +61,8 @@ class SessionConfig:
 
     @property
     def initial_size(self) -> int:
-        return self.n_envs * self.initial_steps
+        """N0 = initial_envs x initial_steps."""
+        return (self.initial_envs or self.n_envs) * self.initial_steps
 
     @property
     def buffer_capacity(self) -> int:
@@ -146,6 +148,8 @@ def validate_config(cfg: SessionConfig) -> None:
             f"SessionConfig.task_metric = {cfg.task_metric!r} is invalid; allowed: "
             + ", ".join(TASK_METRICS)
         )
+    if cfg.initial_envs is not None:
+        _positive_int(cfg, "initial_envs")
     if cfg.max_steps_per_iteration is not None:
         _positive_int(cfg, "max_steps_per_iteration")
     need = cfg.initial_size + cfg.collected_per_session

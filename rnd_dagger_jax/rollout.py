@@ -98,12 +98,13 @@ class Rollout:
     def step_batch(self, state, action):
         return jax.vmap(self.env.step)(state, action)
 
-    def init_carry(self, key: jax.Array) -> RolloutCarry:
+    def init_carry(self, key: jax.Array, n_envs: int | None = None) -> RolloutCarry:
+        n_envs = self.cfg.n_envs if n_envs is None else n_envs
         k_env, key = jax.random.split(key)
-        state = self.reset_batch(k_env, self.cfg.n_envs)
+        state = self.reset_batch(k_env, n_envs)
         return RolloutCarry(
             env_state=state,
-            gate=gates.init_gate((self.cfg.n_envs,)),
+            gate=gates.init_gate((n_envs,)),
             history=rnd.history_init(state.obs, self.cfg.history_length),
             key=key,
         )
@@ -175,6 +176,7 @@ class Rollout:
         """
         start_count = buf.count
         chunk = self.cfg.chunk_steps
+        n_envs = carry.history.shape[0]
 
         def cond(c):
             _, buf, _, added, steps = c
@@ -183,7 +185,7 @@ class Rollout:
         def body(c):
             carry, buf, counters, added, steps = c
             k_reset, key = jax.random.split(carry.key)
-            pool = self.reset_batch(k_reset, self.cfg.n_envs)
+            pool = self.reset_batch(k_reset, n_envs)
             carry = carry.replace(key=key)
 
             def frame_fn(fc, _):

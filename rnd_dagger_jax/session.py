@@ -163,7 +163,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         )
 
     def init(hp: HyperParams, key: jax.Array):
-        k_carry, k_pol, k_rnd, k_learn, k_eval, key = jax.random.split(key, 6)
+        k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
         zero = jnp.zeros((), jnp.float32)
         s = SessionState(
             iteration=jnp.zeros((), jnp.int32),
@@ -176,10 +176,12 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             carry=ro.init_carry(k_carry),
             counters=Counters.zeros(),
         )
-        # The initial dataset: the expert drives; its cost is not part of the session's counts.
-        carry, buf, _, steps = ro.collect("expert", hp, learner_of(s), 1.0, s.carry, s.buffer,
-                                          s.counters, cfg.initial_size, cfg.initial_steps)
-        s = s.replace(carry=carry, buffer=buf)
+        # The initial dataset: the expert drives its own envs (whole episodes from reset);
+        # its cost is not part of the session's counts.
+        d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
+        _, buf, _, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
+                                      s.counters, cfg.initial_size, cfg.initial_steps)
+        s = s.replace(buffer=buf)
         s, bc_loss, rnd_loss = learn(hp, s, k_learn)
         perf = ro.evaluate(ro.policy_act_fn(learner_of(s)), k_eval)
         return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
