@@ -1,0 +1,171 @@
+"""What the benchmark runs: each env's builder, its Table 4 hyperparameters, the presets,
+and the paper's own numbers (Tables 1 and 6) to print beside ours.
+
+Table 4 (the paper's best values per env) gives each method's defaults. The paper's
+Table 1 baselines run without a minimal expert time (Table 3 adds it as an ablation), so
+W = 0 for Lazy and Ensemble-DAgger, and RND-DAgger's W is its own Table 4 value.
+HG-DAgger's simulated human (our model, see ``rnd_dagger_jax.gates.hg_dagger_gate``) reacts
+after 3 frames of risk (0.3 s at 10 Hz) and hands back after 10 calm frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, Dict, Tuple
+
+from rnd_dagger_jax import spaces
+
+ENVS = ("racecar", "maze", "halfcheetah")
+TEST_ENVS = ("pointreach",)  # for the tests; not part of the default run
+METHODS = ("expert", "bc", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_dagger")
+PRESETS = ("quick", "paper", "tiny")
+
+METHOD_NAMES = {
+    "expert": "Expert", "bc": "BC", "dagger": "DAgger", "lazy_dagger": "Lazy-DAgger",
+    "ensemble_dagger": "Ensemble-DAgger", "hg_dagger": "HG-DAgger", "rnd_dagger": "RND-DAgger",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    name: str
+    build: Callable[[], Tuple[Any, Callable]]  # -> (env, expert)
+    action_space: spaces.ActionSpace
+    task_metric: str
+    eval_steps: int
+    render: Callable  # render_session(pos, expert_control, done, path, title, env)
+    table4: Dict[str, Dict[str, Any]]  # method -> HyperParams fields and static RND knobs
+    presets: Dict[str, Dict[str, Any]]  # preset -> SessionConfig fields
+
+
+def _racecar():
+    from envs.racecar import RaceCar, make_expert
+    env = RaceCar()
+    return env, make_expert(env)
+
+
+def _maze():
+    from envs.maze import Maze, make_expert
+    env = Maze()
+    return env, make_expert(env)
+
+
+def _halfcheetah():
+    from envs.halfcheetah import HalfCheetah, make_expert
+    env = HalfCheetah()
+    return env, make_expert(env)
+
+
+def _pointreach():
+    from envs.toy import PointReach, make_expert
+    env = PointReach("keys")
+    return env, make_expert(env)
+
+
+def _render(module: str):
+    def render(*args, **kw):
+        import importlib
+        return importlib.import_module(module).render_session(*args, **kw)
+    return render
+
+
+HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
+
+
+def _table4(beta, lazy_h, lazy_div, chi, tau, n, lam, hidden, layers, hist, w):
+    return {
+        "dagger": {"beta0": beta},
+        "lazy_dagger": {"lazy_beta_h_factor": lazy_h, "lazy_divider": lazy_div, "min_expert_time": 0},
+        "ensemble_dagger": {"ensemble_chi_factor": chi, "ensemble_tau_factor": tau,
+                            "min_expert_time": 0, "ensemble_size": n},
+        "rnd_dagger": {"lambda_factor": lam, "rnd_hidden": hidden, "rnd_layers": layers,
+                       "history_length": hist, "min_expert_time": w},
+        "hg_dagger": dict(HG),
+    }
+
+
+ENV_SPECS: Dict[str, EnvSpec] = {
+    "racecar": EnvSpec(
+        "racecar", _racecar, spaces.Keys(4), "success", 600, _render("envs.racecar"),
+        _table4(0.5, 1.5, 2.0, 1.5, 1.5, 5, 2.0, 32, 0, 10, 30),
+        {
+            "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
+                         initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
+            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=4,
+                          initial_steps=400, bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
+            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=4,
+                          initial_steps=400, bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
+        },
+    ),
+    "maze": EnvSpec(
+        "maze", _maze, spaces.Composite((spaces.Keys(4), spaces.Box(1))), "success", 300,
+        _render("envs.maze"),
+        _table4(0.8, 2.0, 2.5, 0.5, 3.0, 3, 2.0, 32, 0, 2, 5),
+        {
+            "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
+                         initial_steps=200, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
+            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=16,
+                          initial_steps=300, bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
+            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
+                          initial_steps=300, bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
+        },
+    ),
+    "halfcheetah": EnvSpec(
+        "halfcheetah", _halfcheetah, spaces.Box(6), "return", 1000, _render("envs.halfcheetah"),
+        _table4(0.7, 0.0, 1.5, 0.0, 1.5, 5, 2.0, 128, 2, 0, 5),
+        {
+            "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
+                         initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
+            "quick": dict(n_envs=8, samples_per_iteration=1000, n_iterations=3, initial_envs=4,
+                          initial_steps=1000, bc_updates=1500, rnd_updates=1500, n_eval_episodes=8),
+            "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=4,
+                          initial_steps=1000, bc_updates=4000, rnd_updates=4000, n_eval_episodes=32),
+        },
+    ),
+    "pointreach": EnvSpec(
+        "pointreach", _pointreach, spaces.Keys(4), "success", 40, None,
+        _table4(0.5, 1.5, 2.0, 1.5, 1.5, 3, 2.0, 32, 0, 2, 5),
+        {
+            "tiny": dict(n_envs=4, samples_per_iteration=40, n_iterations=2, initial_envs=2,
+                         initial_steps=20, bc_updates=50, rnd_updates=50, n_eval_episodes=8,
+                         policy_hidden=(32, 32), chunk_steps=8),
+        },
+    ),
+}
+
+STATIC_KEYS = {"ensemble_size", "rnd_hidden", "rnd_layers", "history_length"}
+
+
+def method_settings(env: str, method: str, preset: str):
+    """``(SessionConfig kwargs, HyperParams kwargs)`` of one (env, method, preset)."""
+    spec = ENV_SPECS[env]
+    if preset not in spec.presets:
+        raise ValueError(f"preset {preset!r} is not defined for env {env!r}; allowed: {', '.join(spec.presets)}")
+    static = dict(spec.presets[preset])
+    static.update(action_space=spec.action_space, task_metric=spec.task_metric,
+                  eval_steps=spec.eval_steps)
+    dynamic = {}
+    for k, v in spec.table4.get(method, {}).items():
+        (static if k in STATIC_KEYS else dynamic)[k] = v
+    return static, dynamic
+
+
+# The paper's numbers: RC, HC, Maze in the paper's order; we print them per env name.
+PAPER_TABLE1 = {
+    "task_performance": {
+        "bc": {"racecar": "0.883 ± 0.029", "halfcheetah": "2455 ± 424", "maze": "0.367 ± 0.043"},
+        "dagger": {"racecar": "0.940 ± 0.026", "halfcheetah": "2343 ± 209", "maze": "0.450 ± 0.074"},
+        "lazy_dagger": {"racecar": "0.939 ± 0.025", "halfcheetah": "2314 ± 278", "maze": "0.575 ± 0.101"},
+        "ensemble_dagger": {"racecar": "0.952 ± 0.018", "halfcheetah": "2489 ± 108", "maze": "0.626 ± 0.045"},
+        "rnd_dagger": {"racecar": "0.944 ± 0.014", "halfcheetah": "2490 ± 160", "maze": "0.717 ± 0.018"},
+    },
+    "context_switches": {
+        "lazy_dagger": {"racecar": "3437 ± 89", "halfcheetah": "312 ± 45", "maze": "1238 ± 79"},
+        "ensemble_dagger": {"racecar": "2785 ± 41", "halfcheetah": "1452 ± 134", "maze": "2871 ± 94"},
+        "rnd_dagger": {"racecar": "368 ± 11", "halfcheetah": "708 ± 130", "maze": "1214 ± 25"},
+    },
+}
+PAPER_TABLE6 = {
+    "rnd_dagger": {"racecar": "16664 ± 73", "halfcheetah": "11968 ± 107", "maze": "16173 ± 44"},
+    "ensemble_dagger": {"racecar": "31394 ± 506", "halfcheetah": "21535 ± 774", "maze": "51434 ± 1507"},
+}

@@ -1,0 +1,151 @@
+"""Tables (the paper's Table 1 and Table 6, ours beside theirs) and plots (Fig. 3, Fig. 4/8)."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Dict, Tuple
+
+import numpy as np
+
+from experiments import presets
+
+LOWER_IS_BETTER = {"context_switches": True, "total_expert_time": True, "task_performance": False}
+
+
+def last(result: dict, field: str) -> np.ndarray:
+    return np.asarray(result["iterations"][-1][field], dtype=float)
+
+
+def fmt(x: float, field: str, env: str) -> str:
+    if field == "task_performance" and presets.ENV_SPECS[env].task_metric == "success":
+        return f"{x:.3f}"
+    return f"{x:.0f}"
+
+
+def _ranked_cells(results, envs, methods, field, skip=()):
+    """Cells 'mean ± std' with the best in bold and the second underlined, per env column."""
+    cells = {}
+    for env in envs:
+        means = {}
+        for m in methods:
+            r = results.get((env, m))
+            if r is None or m in skip:
+                continue
+            v = last(r, field)
+            means[m] = (v.mean(), v.std())
+        order = sorted((m for m in means if m != "expert"), key=lambda m: means[m][0],
+                       reverse=not LOWER_IS_BETTER[field])
+        for m, (mu, sd) in means.items():
+            text = f"{fmt(mu, field, env)} ± {fmt(sd, field, env)}"
+            if order and m == order[0]:
+                text = f"**{text}**"
+            elif len(order) > 1 and m == order[1]:
+                text = f"<u>{text}</u>"
+            cells[(env, m)] = text
+    return cells
+
+
+def table_markdown(results: Dict[Tuple[str, str], dict], preset: str) -> str:
+    envs = sorted({e for e, _ in results}, key=lambda e: (presets.ENVS + presets.TEST_ENVS).index(e))
+    methods = [m for m in presets.METHODS if any((e, m) in results for e in envs)]
+    no_switch = ("expert", "bc", "dagger")  # the paper prints "-" for these
+    perf = _ranked_cells(results, envs, methods, "task_performance")
+    cs = _ranked_cells(results, envs, methods, "context_switches", skip=no_switch)
+    tet = _ranked_cells(results, envs, methods, "total_expert_time", skip=("expert", "bc"))
+    seeds = next(iter(results.values()))["seeds"]
+    head = " | ".join(envs)
+    head2 = " | ".join(f"perf: {e}" for e in envs) + " | " + " | ".join(f"switches: {e}" for e in envs)
+    lines = [f"# Results ({preset} preset, {seeds} seeds, mean ± std at the last iteration)", "",
+             "Task performance: success rate (racecar, maze) or return (halfcheetah). "
+             "**Best**, <u>second best</u> (the expert row is a reference, not ranked).", "",
+             "## Table 1: task performance and context switches (ours)", "",
+             f"| method | {head2} |", "|---|" + "---|" * (2 * len(envs))]
+    for m in methods:
+        row = [perf.get((e, m), "") for e in envs] + [cs.get((e, m), "-") for e in envs]
+        lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(row) + " |")
+    lines += ["", "## Table 6: total expert time in frames (ours)", "", f"| method | {head} |",
+              "|---|" + "---|" * len(envs)]
+    for m in methods:
+        if m in ("expert", "bc"):
+            continue
+        lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(tet.get((e, m), "") for e in envs) + " |")
+    lines += ["", "## The paper's numbers (Table 1 and Table 6)", "",
+              f"| method | {head2} |", "|---|" + "---|" * (2 * len(envs))]
+    for m in methods:
+        p = presets.PAPER_TABLE1["task_performance"].get(m, {})
+        c = presets.PAPER_TABLE1["context_switches"].get(m, {})
+        lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(p.get(e, "") for e in envs) + " | "
+                     + " | ".join(c.get(e, "-") for e in envs) + " |")
+    lines += ["", f"| total expert time (paper) | {head} |", "|---|" + "---|" * len(envs)]
+    for m, row in presets.PAPER_TABLE6.items():
+        lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(row.get(e, "") for e in envs) + " |")
+    return "\n".join(lines) + "\n"
+
+
+COLORS = {"expert": "black", "bc": "tab:gray", "dagger": "tab:purple", "lazy_dagger": "tab:orange",
+          "ensemble_dagger": "tab:green", "hg_dagger": "tab:brown", "rnd_dagger": "tab:blue"}
+
+
+def plot_curves(results, out: pathlib.Path) -> list:
+    """Per env: task performance and context switches against dataset size (Fig. 3)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for env in sorted({e for e, _ in results}):
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        for m in presets.METHODS:
+            r = results.get((env, m))
+            if r is None:
+                continue
+            its = r["iterations"]
+            perf = np.array([it["task_performance"] for it in its], float)
+            if m == "expert":
+                ax1.axhline(perf.mean(), color=COLORS[m], ls="--", label=presets.METHOD_NAMES[m])
+                continue
+            size = np.array([it["dataset_size"] for it in its], float).mean(1)
+            cs = np.array([it["context_switches"] for it in its], float)
+            ax1.plot(size, perf.mean(1), "-o", ms=3, color=COLORS[m], label=presets.METHOD_NAMES[m])
+            ax1.fill_between(size, perf.mean(1) - perf.std(1), perf.mean(1) + perf.std(1), color=COLORS[m], alpha=0.15)
+            if m not in ("bc", "dagger"):
+                ax2.plot(size, cs.mean(1), "-o", ms=3, color=COLORS[m], label=presets.METHOD_NAMES[m])
+                ax2.fill_between(size, cs.mean(1) - cs.std(1), cs.mean(1) + cs.std(1), color=COLORS[m], alpha=0.15)
+        ax1.set(xlabel="dataset size", ylabel="task performance", title=f"{env}: task performance")
+        ax2.set(xlabel="dataset size", ylabel="context switches (cumulative)", title=f"{env}: context switches")
+        ax1.legend(fontsize=8)
+        ax2.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"{env}_curves.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def plot_interventions(run_dir: pathlib.Path, results, out: pathlib.Path) -> list:
+    """One map per (env, method) from the saved traces (same seed, same iteration)."""
+    paths = []
+    for (env, method) in results:
+        trace = run_dir / env / method / "trace.npz"
+        spec = presets.ENV_SPECS[env]
+        if method not in ("rnd_dagger", "lazy_dagger", "ensemble_dagger") or not trace.exists() or spec.render is None:
+            continue
+        d = np.load(trace)
+        env_obj = None
+        path = out / f"{env}_{method}_interventions.png"
+        n_switch = int(np.sum(d["expert"][1:] & ~d["expert"][:-1]) + np.sum(d["expert"][0]))
+        spec.render(d["pos"], d["expert"].astype(bool), d["done"].astype(bool), str(path),
+                    title=f"{env}: {presets.METHOD_NAMES[method]} (seed 0, first collection round, "
+                          f"{n_switch} take-overs)", env=env_obj)
+        paths.append(path)
+    return paths
+
+
+def write_all(run_dir: pathlib.Path, results, preset: str) -> None:
+    run_dir = pathlib.Path(run_dir)
+    (run_dir / "table.md").write_text(table_markdown(results, preset))
+    plots = run_dir / "plots"
+    plots.mkdir(exist_ok=True)
+    plot_curves(results, plots)
+    plot_interventions(run_dir, results, plots)

@@ -1,0 +1,126 @@
+"""The benchmark CLI: output schema and invariants, resume after a kill, bad input."""
+
+import json
+
+import pytest
+
+from experiments import benchmark, checkpoint
+
+ARGS = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger", "--seeds", "2", "--preset", "tiny"]
+
+
+def run(out, *extra):
+    return benchmark.main(ARGS + ["--out", str(out), *extra])
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "full"
+    assert run(out) == 0
+    return out
+
+
+def load(out, method):
+    return json.loads((out / "pointreach" / method / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize("method", ["expert", "bc", "rnd_dagger"])
+def test_metrics_schema_and_invariants(finished, method):
+    m = load(finished, method)
+    assert set(m) >= {"env", "method", "preset", "seeds", "config", "jax_version", "device",
+                      "wall_time_s", "iterations"}
+    assert (m["env"], m["method"], m["preset"], m["seeds"]) == ("pointreach", method, "tiny", 2)
+    assert isinstance(m["config"], dict) and isinstance(m["wall_time_s"], float)
+    its = m["iterations"]
+    assert [it["iteration"] for it in its] == [0, 1, 2]
+    for it in its:
+        for f in ("dataset_size", "context_switches", "expert_frames", "total_expert_time"):
+            assert len(it[f]) == 2 and all(isinstance(x, int) for x in it[f]), f
+        assert len(it["task_performance"]) == 2
+        assert all(isinstance(x, float) and 0.0 <= x <= 1.0 for x in it["task_performance"])
+        assert all(t >= e for t, e in zip(it["total_expert_time"], it["expert_frames"]))
+    for f in ("dataset_size", "context_switches", "expert_frames", "total_expert_time"):
+        for a, b in zip(its, its[1:]):
+            assert all(y >= x for x, y in zip(a[f], b[f])), f
+    if method in ("expert", "bc"):
+        assert all(it["context_switches"] == [0, 0] for it in its)
+    if method == "rnd_dagger":
+        T = m["config"]["samples_per_iteration"]
+        for a, b in zip(its, its[1:]):
+            assert [y - x for x, y in zip(a["dataset_size"], b["dataset_size"])] == [T, T]
+        assert m["config"]["lambda_factor"] == 2.0 and m["config"]["history_length"] == 2
+
+
+def test_table_and_plots(finished):
+    table = (finished / "table.md").read_text()
+    assert "| RND-DAgger |" in table and "## The paper's numbers" in table
+    assert (finished / "plots" / "pointreach_curves.png").stat().st_size > 10_000
+
+
+def test_resume_after_kill_equals_uninterrupted(finished, tmp_path, monkeypatch):
+    out = tmp_path / "killed"
+    real_save = checkpoint.SessionCheckpointer.save
+
+    def save_then_die(self, iteration, state, metrics):
+        real_save(self, iteration, state, metrics)
+        if iteration == 1:
+            raise KeyboardInterrupt("simulated kill between iterations")
+
+    monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        run(out)
+    monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", real_save)
+    assert not (out / "pointreach" / "rnd_dagger" / "metrics.json").exists()
+    assert run(out, "--resume") == 0
+    for method in ("bc", "rnd_dagger"):
+        a, b = load(finished, method), load(out, method)
+        assert a["iterations"] == b["iterations"], method  # bit for bit, thresholds included
+
+
+def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "other"
+    real_save = checkpoint.SessionCheckpointer.save
+
+    def save_then_die(self, iteration, state, metrics):
+        real_save(self, iteration, state, metrics)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        benchmark.main(["--envs", "pointreach", "--methods", "rnd_dagger", "--seeds", "2",
+                        "--preset", "tiny", "--out", str(out)])
+    monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", real_save)
+    # another version of the run: the checkpoint's fingerprint differs
+    ck = checkpoint.SessionCheckpointer(out / "pointreach" / "rnd_dagger" / "checkpoint",
+                                        {"seeds": 3})
+    with pytest.raises(checkpoint.CheckpointError, match="belongs to another run"):
+        ck.restore(None)
+    # a corrupt one
+    for f in (out / "pointreach" / "rnd_dagger" / "checkpoint").rglob("*"):
+        if f.is_file() and "meta" in str(f):
+            f.write_bytes(b"\x00garbage")
+    code = benchmark.main(["--envs", "pointreach", "--methods", "rnd_dagger", "--seeds", "2",
+                           "--preset", "tiny", "--out", str(out), "--resume"])
+    assert code == 2
+    assert "is corrupt or unreadable" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--envs", "racecar,mars"], "--envs: unknown env 'mars'; allowed: racecar, maze, halfcheetah"),
+    (["--methods", "rnd"], "--methods: unknown method 'rnd'; allowed: expert, bc, dagger, lazy_dagger, "
+                           "ensemble_dagger, hg_dagger, rnd_dagger"),
+    (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+    (["--preset", "huge"], "--preset 'huge': allowed: quick, paper"),
+])
+def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
+    assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {message}"
+
+
+def test_out_holding_another_run_is_refused(finished, capsys):
+    assert run(finished) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    code = benchmark.main(["--envs", "pointreach", "--methods", "bc", "--seeds", "3", "--preset", "tiny",
+                           "--out", str(finished), "--resume"])
+    assert code == 2
+    assert "holds a different run (differs in: methods, seeds)" in capsys.readouterr().err
