@@ -1,12 +1,17 @@
 """Headroom of RaceCar: does behaviour cloning from a few oracle laps fall short of the oracle?
 
     python -m experiments.racecar_headroom [--laps 5] [--episodes 256] [--seeds 3] [--steps 4000]
+                                           [--picture results/racecar_headroom.png]
 
 A throwaway BC (independent of the library on purpose): an MLP 2 x 256 (ReLU) with one
 sigmoid per key trained with binary cross-entropy on normalised observations, on the
 frames of ``--laps`` oracle laps from the start distribution; the policy presses a key when
 its probability is > 0.5. Both the oracle and each BC policy are evaluated on
 ``--episodes`` episodes from ``env.reset``; prints success rates (and lap times).
+
+``--picture``: a top-down picture of the first BC policy driving 16 cars for 1500 frames
+with the oracle taking over whenever ``info["risk"] > 1`` (for at least 10 frames), as the
+simulated human of HG-DAgger would: policy blue, expert red, dots at take-overs.
 """
 
 from __future__ import annotations
@@ -85,12 +90,35 @@ def train_bc(key, obs, act, steps: int, batch: int = 256, lr: float = 1e-3):
     return policy, float(losses[-200:].mean())
 
 
+def gated_session(env, policy, expert, key, n_cars: int = 16, frames: int = 1500, hold: int = 10):
+    """Policy drives; the expert takes over for >= ``hold`` frames when risk > 1. Auto-resets."""
+    keys = jax.random.split(key, n_cars)
+    state = jax.vmap(env.reset)(keys)
+
+    def body(carry, k):
+        st, left = carry  # left: frames the expert still holds the wheel
+        take = (st.info["risk"] > 1.0) | (left > 0)
+        act = jnp.where(take[:, None], jax.vmap(expert)(st, keys), jax.vmap(policy)(st, keys))
+        ns = jax.vmap(env.step)(st, act)
+        left = jnp.where(take, jnp.maximum(left - 1, 0), 0)
+        left = jnp.where((st.info["risk"] > 1.0) & (left == 0), hold - 1, left)
+        fresh = jax.vmap(env.reset)(jax.random.split(k, n_cars))
+        done = ns.done > 0.5
+        out = (ns.info["pos"], take, done)
+        ns = jax.tree.map(lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, ns)
+        return (ns, jnp.where(done, 0, left)), out
+
+    _, (pos, take, done) = jax.lax.scan(body, (state, jnp.zeros(n_cars, jnp.int32)), jax.random.split(key, frames))
+    return pos, take, done
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=256)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--picture", default=None, help="PNG path of a gated session picture")
     args = ap.parse_args()
     env = RaceCar()
     expert = make_expert(env)
@@ -112,6 +140,14 @@ def main() -> None:
         succ_bc, len_bc = np.asarray(succ_bc), np.asarray(len_bc)
         lap = len_bc[succ_bc > 0].mean() / 10 if succ_bc.any() else float("nan")
         results.append(succ_bc.mean())
+        if seed == 0 and args.picture:
+            from envs.racecar import render_session
+
+            out = jax.jit(lambda k: gated_session(env, policy, expert, k))(jax.random.key(7))
+            pos, take, done = (np.asarray(x) for x in out)
+            render_session(pos, take, done, args.picture, env=env,
+                           title=f"BC ({args.laps} oracle laps) with the oracle taking over at risk > 1")
+            print(f"picture: {args.picture} (expert share {take.mean():.3f})")
         print(f"seed {seed}: {len(obs_d)} frames from {int(np.asarray(s).sum())}/{args.laps} laps, "
               f"BC loss {loss:.3f}, BC success {succ_bc.mean():.3f}, lap {lap:.1f} s", flush=True)
     print(f"BC success mean {np.mean(results):.3f} (seeds {', '.join(f'{r:.3f}' for r in results)}); "

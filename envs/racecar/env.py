@@ -29,12 +29,13 @@ import numpy as np
 
 from envs.protocol import State, check_action_shape
 from envs.racecar import geometry as geo
-from envs.racecar.physics import (CarState, RaceCarParams, TrackArrays, nearby_walls, substep, surface,
-                                  track_coordinates, wall_distances)
+from envs.racecar.physics import (CarState, RaceCarParams, TrackArrays, attitude, nearby_walls, substep,
+                                  surface, track_coordinates, wall_distances)
 from envs.racecar.track import Track, build_track
 
 RAY_ANGLES_DEG = (-75.0, -45.0, -20.0, 0.0, 20.0, 45.0, 75.0)
 OBS_SIZE = 22
+OBS_RAYS = 15  # obs[15:22] are the raycasts
 ACTION_SIZE = 4
 
 
@@ -74,7 +75,7 @@ class RaceCar:
         obs = jnp.concatenate([
             pos, (car.z + car.z_soft)[None],
             car.vel / 30.0, (car.vz / 5.0)[None],
-            jnp.stack([car.roll_rate / 2.0, car.pitch_rate / 2.0, car.yaw_rate / 3.0]),
+            jnp.stack([car.roll_rate / 4.0, car.pitch_rate / 4.0, car.yaw_rate / 3.0]),
             rot, rays,
         ])
         return obs.astype(jnp.float32)
@@ -206,19 +207,24 @@ class RaceCar:
         walls = nearby_walls(car0.pos[0], car0.pos[1], g)  # [Kw], for the whole decision
         crossed_n = jnp.zeros((), jnp.int32)
         finished = jnp.zeros((), bool)
+        c, s_ = jnp.cos(car0.yaw), jnp.sin(car0.yaw)
         for _ in range(p.substeps):
-            car, crossed, fin = substep(car, keys, p, g, walls)
+            car, c, s_, crossed, fin = substep(car, c, s_, keys, p, g, walls)
             crossed_n = crossed_n + crossed.astype(jnp.int32)
             finished = finished | fin
+        yaw = jnp.arctan2(s_, c)  # wrapped to [-pi, pi]
+        car = car.replace(yaw=yaw.astype(jnp.float32))
+        roll, pitch = attitude(car, g, car0.roll, p)
         s, d, _, _ = track_coordinates(car.pos[0], car.pos[1], g)
         # Exact when under ~1 m (all walls that near are in the broad phase's list).
         _, _, dist = wall_distances(car.pos[0], car.pos[1], walls)
         t = car0.t + 1
         t_since = jnp.where(crossed_n > 0, 0, car0.t_since_cp + 1)
-        wrap = lambda a: jnp.arctan2(jnp.sin(a), jnp.cos(a))  # noqa: E731
         car = car.replace(
-            roll_rate=(wrap(car.roll - car0.roll) / p.decision_dt).astype(jnp.float32),
-            pitch_rate=(wrap(car.pitch - car0.pitch) / p.decision_dt).astype(jnp.float32),
+            roll=roll, pitch=pitch,
+            # Roll and pitch lie in (-pi/2, pi/2): their differences need no wrapping.
+            roll_rate=((roll - car0.roll) / p.decision_dt).astype(jnp.float32),
+            pitch_rate=((pitch - car0.pitch) / p.decision_dt).astype(jnp.float32),
             t=t, t_since_cp=t_since.astype(jnp.int32), s=s.astype(jnp.float32), d=d.astype(jnp.float32),
             clearance=(jnp.min(dist) - p.radius).astype(jnp.float32),
         )

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.protocol import State
-from envs.racecar.env import RAY_ANGLES_DEG, RaceCar
+from envs.racecar.env import OBS_RAYS, RAY_ANGLES_DEG, RaceCar
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ def make_expert(env: RaceCar, oracle: OracleParams = OracleParams()):
         brake_key = u > v_target + oracle.brake_above
 
         # Recovery: nose against a wall -> reverse, steering the other way.
-        front = env.raycasts(car.pos, car.yaw)[front_ray]
+        front = state.obs[OBS_RAYS + front_ray] * p.ray_range  # the observation's own raycast
         blocked = (front < oracle.wall_front) & (jnp.abs(alpha) > oracle.reverse_angle)
         reversing = (u < -0.5) & ((front < oracle.reverse_room) & (jnp.abs(alpha) > oracle.reverse_angle))
         rev = blocked | reversing

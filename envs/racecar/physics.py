@@ -51,6 +51,8 @@ class RaceCarParams:
     slip_crit: float = 0.22  # rad: slip angle past which the rear lets go
     spin_gain: float = 14.0  # 1/s^2 per rad of slip past slip_crit (at >= 10 m/s)
     air_yaw_damp: float = 0.5  # 1/s
+    air_roll_decay: float = 0.8  # the roll kept over one decision in flight
+    max_yaw_rate: float = 15.0  # rad/s
     v_cap: float = 50.0  # m/s: hard cap (keeps one sub-step's move below the car's radius)
     # surface
     gravity: float = 9.81
@@ -187,14 +189,15 @@ def surface(px, py, g: TrackArrays):
     slope = jnp.where(on_r, r.height / (2.0 * r.half_len), 0.0)
     h_launch = jnp.sum(slope * (x + r.half_len))
     gl = (jnp.sum(slope * r.ux), jnp.sum(slope * r.uy))
-    # Bumps: a raised-cosine hump across the track.
     b = g.bumps
     x, y = geo.rect_local(px, py, b.cx, b.cy, b.ux, b.uy)
     on_b = (jnp.abs(x) <= b.half_len) & (jnp.abs(y) <= b.half_wid)
-    phase = jnp.pi * x / b.half_len
-    amp = jnp.where(on_b, 0.5 * b.height, 0.0)
-    dh = -amp * jnp.sin(phase) * jnp.pi / b.half_len
-    h_soft = jnp.sum(amp * (1.0 + jnp.cos(phase)))
+    # Bumps: a smooth hump h (1 - q^2)^2, q the position across it in [-1, 1].
+    q = x / b.half_len
+    amp = jnp.where(on_b, b.height, 0.0)
+    one_q2 = 1.0 - q * q
+    dh = -4.0 * amp * q * one_q2 / b.half_len
+    h_soft = jnp.sum(amp * one_q2 * one_q2)
     gsx, gsy = jnp.sum(dh * b.ux), jnp.sum(dh * b.uy)
     # Side strips: rise linearly toward the wall (along +- the left normal of their axis).
     st = g.strips
@@ -235,12 +238,26 @@ def track_coordinates(px, py, g: TrackArrays):
     return geo.project_on_polyline(px, py, take(g.centreline, idx), g.cl_s0[idx])
 
 
-def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, walls: geo.Segments):
+def _rotate(c, s, angle):
+    """(cos, sin) of (heading + angle) from those of heading, for |angle| <= 0.25 rad.
+
+    A Taylor series (error < 1e-8 there): two multiplications instead of two trig calls.
+    """
+    a2 = angle * angle
+    ca = 1.0 - a2 * (0.5 - a2 * (1.0 / 24.0))
+    sa = angle * (1.0 - a2 * (1.0 / 6.0 - a2 * (1.0 / 120.0)))
+    return c * ca - s * sa, s * ca + c * sa
+
+
+def substep(car: CarState, c, s_, keys: jax.Array, prm: RaceCarParams, g: TrackArrays,
+            walls: geo.Segments):
     """Advance one car by one physics frame. keys: [4] bool (forward, backward, left, right).
 
-    walls: the segments to collide with (all of them, or the broad phase's ``nearby_walls``
-    of the position at the start of the decision). Returns (car, crossed a checkpoint []
-    bool, finished the lap [] bool).
+    (c, s_) = cos/sin of ``car.yaw``, carried along the sub-steps (``car.yaw`` itself is
+    only wrapped to [-pi, pi] by ``finish_decision``). walls: the segments to collide
+    with (all of them, or the broad phase's ``nearby_walls`` of the position at the start
+    of the decision). Returns (car, c, s_, crossed a checkpoint [] bool, finished [] bool).
+    Roll and pitch are left to ``finish_decision`` (they matter once per decision).
     """
     dt = prm.decision_dt / prm.substeps
     fwd = keys[0] & ~keys[1]
@@ -255,7 +272,6 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
 
     grounded = car.airborne < 0.5
     _, _, _, _, on_bump, on_ramp, on_strip = surface(px, py, g)
-    c, s_ = jnp.cos(car.yaw), jnp.sin(car.yaw)
     u = vx * c + vy * s_
 
     grip = prm.grip * jnp.where(on_bump, prm.bump_grip, 1.0)
@@ -266,7 +282,7 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
     a_tyre = jnp.clip(a_tyre, -grip, grip)
     boost = (jnp.where(on_strip, prm.strip_boost, 0.0) + jnp.where(on_ramp, prm.ramp_boost, 0.0)) * (
         (u > 0.0) & (u < prm.boost_speed))
-    a_free = boost - prm.rolling * jnp.tanh(u) - jnp.where(on_bump, prm.bump_drag * u * jnp.abs(u), 0.0)
+    a_free = boost - prm.rolling * jnp.clip(u, -1.0, 1.0) - jnp.where(on_bump, prm.bump_drag * u * jnp.abs(u), 0.0)
 
     # Yaw: follow the steering geometry, plus the runaway of a sliding rear.
     delta = steer * prm.steer_max / (1.0 + (u / prm.steer_speed) ** 2)
@@ -279,12 +295,11 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
     follow = 1.0 - jnp.exp(-prm.yaw_gain * dt)
     r_ground = car.yaw_rate + (r_des - car.yaw_rate) * follow + spin * dt
     r_air = car.yaw_rate * (1.0 - prm.air_yaw_damp * dt)
-    yaw_rate = jnp.where(grounded, r_ground, r_air)
+    yaw_rate = jnp.clip(jnp.where(grounded, r_ground, r_air), -prm.max_yaw_rate, prm.max_yaw_rate)
     yaw = car.yaw + yaw_rate * dt
-    yaw = jnp.where(yaw > jnp.pi, yaw - 2.0 * jnp.pi, jnp.where(yaw < -jnp.pi, yaw + 2.0 * jnp.pi, yaw))
+    c, s_ = _rotate(c, s_, yaw_rate * dt)
 
     # Velocity in the new heading frame; tyres cancel the sideways part within their budget.
-    c, s_ = jnp.cos(yaw), jnp.sin(yaw)
     u = vx * c + vy * s_
     w = vy * c - vx * s_
     lat_budget = jnp.sqrt(jnp.maximum(grip * grip - a_tyre * a_tyre, 0.0)) * dt
@@ -321,9 +336,10 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
     vx, vy = vn * nx + keep * tx, vn * ny + keep * ty
     front_hit = jnp.where(c * nx + s_ * ny < 0.0, 1.0, -1.0)
     yaw_rate = yaw_rate + prm.wall_spin * impulse * (c * ny - s_ * nx) * front_hit
+    yaw_rate = jnp.clip(yaw_rate, -prm.max_yaw_rate, prm.max_yaw_rate)
 
     # Vertical: follow the ground, or fly off the ramp's lip.
-    h_l, (glx, gly), h_s, (gsx, gsy), _, _, _ = surface(px, py, g)
+    h_l, (glx, gly), h_s, _, _, _, _ = surface(px, py, g)
     z_ball = car.z + car.vz * dt - 0.5 * prm.gravity * dt * dt
     vz_ball = car.vz - prm.gravity * dt
     vz_ground = glx * vx + gly * vy
@@ -334,9 +350,6 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
     vx, vy = vx * loss, vy * loss
     z = jnp.where(flying, z_ball, h_l)
     vz = jnp.where(flying, vz_ball, vz_ground)
-    gx, gy = glx + gsx, gly + gsy
-    pitch = jnp.where(flying, jnp.arctan2(vz, speed + 1.0), jnp.arctan(gx * c + gy * s_))
-    roll = jnp.where(flying, car.roll * (1.0 - 2.0 * dt), jnp.arctan(gy * c - gx * s_))
 
     # Ordered checkpoints: only the next one counts, crossed forward within the track.
     k = car.next_cp
@@ -352,8 +365,19 @@ def substep(car: CarState, keys: jax.Array, prm: RaceCarParams, g: TrackArrays, 
     car = car.replace(
         pos=jnp.stack([px, py]).astype(f32), vel=jnp.stack([vx, vy]).astype(f32), z=z.astype(f32),
         vz=vz.astype(f32), z_soft=jnp.where(flying, 0.0, h_s).astype(f32), yaw=yaw.astype(f32),
-        yaw_rate=yaw_rate.astype(f32), steer=steer.astype(f32), roll=roll.astype(f32),
-        pitch=pitch.astype(f32), airborne=flying.astype(f32), next_cp=next_cp.astype(jnp.int32),
-        wall_hits=car.wall_hits + hit.astype(jnp.int32),
+        yaw_rate=yaw_rate.astype(f32), steer=steer.astype(f32), airborne=flying.astype(f32),
+        next_cp=next_cp.astype(jnp.int32), wall_hits=car.wall_hits + hit.astype(jnp.int32),
     )
-    return car, crossed, finished
+    return car, c, s_, crossed, finished
+
+
+def attitude(car: CarState, g: TrackArrays, roll_before: jax.Array, prm: RaceCarParams):
+    """(roll, pitch) of the body: from the ground's slope, or in flight from the trajectory."""
+    _, (glx, gly), _, (gsx, gsy), _, _, _ = surface(car.pos[0], car.pos[1], g)
+    c, s_ = jnp.cos(car.yaw), jnp.sin(car.yaw)
+    gx, gy = glx + gsx, gly + gsy
+    flying = car.airborne > 0.5
+    speed = jnp.sqrt(car.vel[0] ** 2 + car.vel[1] ** 2)
+    pitch = jnp.where(flying, jnp.arctan2(car.vz, speed + 1.0), jnp.arctan(gx * c + gy * s_))
+    roll = jnp.where(flying, roll_before * prm.air_roll_decay, jnp.arctan(gy * c - gx * s_))
+    return roll.astype(jnp.float32), pitch.astype(jnp.float32)
