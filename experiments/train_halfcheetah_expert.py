@@ -32,8 +32,9 @@ from envs.halfcheetah import CHECKPOINT_DIR, HalfCheetah, load_policy, save_expe
 from rnd_dagger_jax import ppo
 
 SEEDS = (0, 1)
+CHUNK_UPDATES = 10
 PPO_CONFIG = ppo.PPOConfig(
-    total_timesteps=100_000_000,
+    total_timesteps=300 * 4096 * 80,  # 300 updates, 98.3M env steps per seed
     num_envs=4096,
     num_steps=80,  # 4096 x 80 = 327,680 transitions per update, as Brax's halfcheetah PPO
     update_epochs=8,
@@ -218,6 +219,8 @@ def main(argv=None):
     ap.add_argument("--smoke", action="store_true", help="tiny budget: checks that everything runs")
     ap.add_argument("--no-bc", action="store_true")
     ap.add_argument("--max-updates", type=int, default=None, help="stop after this many updates (timing runs)")
+    ap.add_argument("--time-budget", type=float, default=None,
+                    help="seconds of training after compilation; no chunk is started that would end past it")
     args = ap.parse_args(argv)
     log_dir = args.log_dir or args.out_dir
     os.makedirs(log_dir, exist_ok=True)
@@ -239,7 +242,7 @@ def main(argv=None):
 
     def progress(index, metrics):
         i = int(np.asarray(index).reshape(-1)[0])
-        if i % 10 == 0 or i == config.num_updates - 1:
+        if i % 5 == 0 or i == config.num_updates - 1:
             ret = np.round(np.asarray(metrics["episode_return"]), 1)
             kl = np.round(np.asarray(metrics["approx_kl"]), 4)
             sc = np.round(np.asarray(metrics["mean_scale"]), 3)
@@ -248,16 +251,34 @@ def main(argv=None):
 
     train = ppo.make_train(config, env, progress_fn=progress)
     keys = jnp.stack([jax.random.key(s) for s in seeds])
+    # Seeds side by side (vmap), the updates in jitted chunks so that a wall-clock budget
+    # can stop the run between chunks; without a budget this is exactly vmap(train)(keys).
+    chunk = min(CHUNK_UPDATES, config.num_updates)
+    n_chunks = config.num_updates // chunk
     t0 = time.time()
-    compiled = jax.jit(jax.vmap(train)).lower(keys).compile()
+    runner = jax.jit(jax.vmap(train.init))(keys)
+    run_chunk = jax.jit(jax.vmap(train.updates, in_axes=(0, None)))
+    indices = jnp.arange(chunk, dtype=jnp.int32)
+    run_chunk = run_chunk.lower(runner, indices).compile()
     compile_s = time.time() - t0
-    print(f"compiled in {compile_s:.1f}s", flush=True)
+    print(f"compiled in {compile_s:.1f}s; {n_chunks} chunks of {chunk} updates", flush=True)
     t0 = time.time()
-    params, metrics = compiled(keys)
+    pieces = []
+    for c in range(n_chunks):
+        elapsed = time.time() - t0
+        if args.time_budget is not None and c > 0 and elapsed + elapsed / c > args.time_budget:
+            print(f"time budget {args.time_budget}s reached after {c} chunks", flush=True)
+            break
+        runner, m = run_chunk(runner, indices + c * chunk)
+        pieces.append(jax.tree.map(np.asarray, m))
+    params = runner.params
     jax.block_until_ready(params)
     train_s = time.time() - t0
-    sps = config.num_updates * config.batch_size * len(seeds) / train_s
-    print(f"trained {len(seeds)} seeds x {config.num_updates * config.batch_size:,} steps in {train_s:.1f}s "
+    metrics = {k: np.concatenate([p[k] for p in pieces], axis=1) for k in pieces[0]}
+    done_updates = len(pieces) * chunk
+    steps_per_seed = done_updates * config.batch_size
+    sps = steps_per_seed * len(seeds) / train_s
+    print(f"trained {len(seeds)} seeds x {steps_per_seed:,} steps in {train_s:.1f}s "
           f"({sps:,.0f} env steps/s over all seeds)", flush=True)
 
     curves = {k: np.asarray(v).tolist() for k, v in metrics.items()}
@@ -287,7 +308,9 @@ def main(argv=None):
             "kept_seed": seeds[best],
             "seed_scores": [float(s) for s in score],
             "ppo_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()},
-            "env_steps_per_seed": config.num_updates * config.batch_size,
+            "updates": done_updates,
+            "env_steps_per_seed": steps_per_seed,
+            "time_budget_s": args.time_budget,
             "compile_s": round(compile_s, 1),
             "train_s": round(train_s, 1),
             "versions": info,

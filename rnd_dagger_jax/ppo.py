@@ -262,13 +262,17 @@ class _Runner:
 
 
 def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None) -> Callable:
-    """Build ``train(key) -> (params, metrics)`` for ``env``.
+    """Build ``train(key) -> (params, metrics)`` for ``env``: ``config.num_updates`` updates.
 
     ``params``: ``{"policy", "value", "obs_stats"}`` (use with ``make_policy``).
     ``metrics``: dict of ``[num_updates]`` arrays: ``episode_return`` (mean undiscounted
     return of the episodes that ended during the update, NaN if none did),
     ``episodes`` (their count), ``pg_loss``, ``value_loss``, ``entropy``, ``approx_kl``,
     ``clip_frac``, ``mean_scale``.
+    The pieces are also exposed for runs cut into chunks (a time budget, checkpoints):
+    ``train.init(key) -> runner`` and ``train.updates(runner, indices) -> (runner,
+    metrics)``; ``runner.params`` are the current params. ``train(key)`` is
+    ``train.updates(train.init(key), arange(num_updates))``.
     ``progress_fn(update_index, metrics_of_that_update)``, if given, is called on the host
     after every update through ``jax.debug.callback`` (for logging only).
     """
@@ -427,7 +431,7 @@ def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None)
             jax.debug.callback(progress_fn, index, metrics)
         return runner, metrics
 
-    def train(key: jax.Array):
+    def init(key: jax.Array) -> _Runner:
         k_pi, k_v, k_env, k_run = jax.random.split(key, 4)
         dummy = jnp.zeros((obs_size,), jnp.float32)
         net = {"policy": pi_net.init(k_pi, dummy), "value": v_net.init(k_v, dummy)}
@@ -446,9 +450,19 @@ def make_train(config: PPOConfig, env: Any, progress_fn: Callable | None = None)
             episode_length=jnp.zeros((n_env,), jnp.int32),
             key=k_run,
         )
-        runner, metrics = jax.lax.scan(update_step, runner, jnp.arange(config.num_updates, dtype=jnp.int32))
+        return runner
+
+    def updates(runner: _Runner, indices: jax.Array):
+        """Run one update per entry of ``indices: [K] int32`` (their numbers, for logging)."""
+        return jax.lax.scan(update_step, runner, indices)
+
+    def train(key: jax.Array):
+        runner = init(key)
+        runner, metrics = updates(runner, jnp.arange(config.num_updates, dtype=jnp.int32))
         return runner.params, metrics
 
+    train.init = init
+    train.updates = updates
     return train
 
 

@@ -100,8 +100,8 @@ def test_shapes_and_finite(trained):
     assert a.shape == (5, 2) and bool(jnp.all(jnp.abs(a) < 1.0))
 
 
-def test_vmap_over_keys_matches_single_runs():
-    config = ppo.PPOConfig(**{**SMALL, "total_timesteps": 64 * 10 * 3})
+def test_vmap_over_keys_matches_single_chunked_run():
+    config = ppo.PPOConfig(**{**SMALL, "total_timesteps": 64 * 10 * 4})
     train = ppo.make_train(config, TargetEnv())
     keys = jax.random.split(jax.random.key(3), 2)
 
@@ -113,7 +113,13 @@ def test_vmap_over_keys_matches_single_runs():
     params, metrics = many(keys)
     assert metrics["pg_loss"].shape == (2, config.num_updates)
     assert params["policy"]["params"]["Dense_0"]["kernel"].shape == (2, 2, 32)
-    single_params, single_metrics = jax.jit(train)(keys[1])
+    # the same seed alone, in two chunks of two updates: same run
+    runner = jax.jit(train.init)(keys[1])
+    updates = jax.jit(train.updates)
+    runner, m1 = updates(runner, jnp.arange(2, dtype=jnp.int32))
+    runner, m2 = updates(runner, jnp.arange(2, 4, dtype=jnp.int32))
+    single_params = runner.params
+    single_metrics = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), m1, m2)
     np.testing.assert_allclose(metrics["value_loss"][1], single_metrics["value_loss"], rtol=1e-4, atol=1e-6)
     chex.assert_trees_all_close(jax.tree.map(lambda a: a[1], params), single_params, rtol=1e-4, atol=1e-6)
     # different seeds give different runs
