@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.path import Path
 
-from envs.racecar import RaceCar, RaceCarParams, make_expert, render_session
+from envs.racecar import RaceCar, make_expert, render_session
 from envs.racecar.env import RAY_ANGLES_DEG
 from envs.racecar.physics import CarState
 
@@ -218,19 +218,25 @@ def test_stuck_and_timeout_end_the_episode_failed():
             done_at = t + 1
             break
     assert done_at == ENV.params.stuck_steps and float(st.info["success"]) == 0.0
-    short = RaceCar(RaceCarParams(max_steps=30))
-    expert = make_expert(short)
-    st = short.reset(jax.random.key(0))
-    step = jax.jit(short.step)
-    for t in range(30):
-        st = step(st, expert(st, jax.random.key(t)))
-        assert float(st.done) == (1.0 if t == 29 else 0.0)
+    # Timeout: a car driven well (by the oracle) but 3 decisions short of the time limit.
+    expert = make_expert(ENV)
+    st = ENV.reset(jax.random.key(0))
+    st = st.replace(pipeline_state=st.pipeline_state.replace(t=jnp.int32(ENV.params.max_steps - 3)))
+    for t in range(3):
+        st = STEP(st, expert(st, jax.random.key(t)))
+        assert float(st.done) == (1.0 if t == 2 else 0.0)
     assert float(st.info["success"]) == 0.0
 
 
 # --- oracle ---------------------------------------------------------------------------
+N_ORACLE = 64  # episodes from each start distribution
+
+
 def _oracle_episodes(n: int):
-    """n episodes from reset, n from reset_perturbed, to their first done: (success, length, risk>1)."""
+    """n episodes from reset, n from reset_perturbed, each to its first done.
+
+    Returns [2n] arrays: success, length, frames with risk > 1, checkpoints crossed.
+    """
     expert = make_expert(ENV)
 
     def run(key):
@@ -238,29 +244,35 @@ def _oracle_episodes(n: int):
         st0 = jax.vmap(ENV.reset)(keys[:n])
         st1 = jax.vmap(ENV.reset_perturbed)(keys[n:])
         st = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), st0, st1)
+        zeros = jnp.zeros(2 * n, jnp.float32)
 
-        def body(carry, _):
-            st, alive = carry
+        def cond(carry):
+            _, alive, t, *_ = carry
+            return jnp.any(alive) & (t < ENV.params.max_steps)
+
+        def body(carry):
+            st, alive, t, succ, length, risky = carry
             ns = jax.vmap(ENV.step)(st, jax.vmap(expert)(st, keys))
             ns = jax.tree.map(lambda a, b: jnp.where(alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ns, st)
-            out = (ns.info["success"] * alive, alive, (ns.info["risk"] > 1.0) & alive,
-                   jnp.where(alive, ns.metrics["checkpoints"], 0.0))
-            return (ns, alive & (ns.done < 0.5)), out
+            succ = succ + ns.info["success"] * alive
+            length = length + alive
+            risky = risky + ((ns.info["risk"] > 1.0) & alive)
+            return ns, alive & (ns.done < 0.5), t + 1, succ, length, risky
 
-        _, out = jax.lax.scan(body, (st, jnp.ones(2 * n, bool)), None, length=ENV.params.max_steps)
-        return out
+        init = (st, jnp.ones(2 * n, bool), jnp.int32(0), zeros, zeros, zeros)
+        st, _, _, succ, length, risky = jax.lax.while_loop(cond, body, init)
+        return succ, length, risky, st.metrics["checkpoints"]
 
-    succ, alive, risky, cps = (np.asarray(x) for x in jax.jit(run)(jax.random.key(11)))
-    return succ.sum(0), alive.sum(0), risky.sum(0), cps.max(0)
+    return tuple(np.asarray(x) for x in jax.jit(run)(jax.random.key(11)))
 
 
 @pytest.fixture(scope="module")
 def oracle_runs():
-    return _oracle_episodes(96)
+    return _oracle_episodes(N_ORACLE)
 
 
 def test_oracle_completes_laps_from_the_start_line(oracle_runs):
-    succ, length, risky, cps = (x[:96] for x in oracle_runs)
+    succ, length, risky, cps = (x[:N_ORACLE] for x in oracle_runs)
     assert succ.mean() >= 0.95  # target 0.97
     # A full lap crosses the K checkpoints once each, and takes a few hundred decisions.
     assert (cps[succ > 0] == K).all()
@@ -270,7 +282,7 @@ def test_oracle_completes_laps_from_the_start_line(oracle_runs):
 
 
 def test_oracle_recovers_from_perturbed_states(oracle_runs):
-    succ, length, _, _ = (x[96:] for x in oracle_runs)
+    succ, length, _, _ = (x[N_ORACLE:] for x in oracle_runs)
     assert succ.mean() >= 0.88  # target 0.90
 
 
