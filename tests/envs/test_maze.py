@@ -298,8 +298,12 @@ def _run(env, policy, state, steps):
         nxt = jax.tree.map(lambda a, b: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), b, a), nxt, s)
         return (nxt, fin | (out["done"] > 0)), out
 
-    n = state.done.shape[0]
-    (final, _), out = jax.lax.scan(body, (state, jnp.zeros(n, bool)), None, steps)
+    @jax.jit
+    def run(state):
+        n = state.done.shape[0]
+        return jax.lax.scan(body, (state, jnp.zeros(n, bool)), None, steps)
+
+    (final, _), out = run(state)
     return jax.tree.map(np.asarray, out), final
 
 
@@ -307,7 +311,7 @@ def test_oracle_success_from_the_spawn_distribution(env, expert):
     n = 128
     state = jax.vmap(env.reset)(jax.random.split(jax.random.key(21), n))
     policy = lambda s: expert(s, jax.random.key(0))  # noqa: E731
-    out, _ = jax.jit(lambda s: _run(env, policy, s, env.params.max_steps))(state)
+    out, _ = _run(env, policy, state, env.params.max_steps)
     success = (out["success"] * out["live"]).sum(0)
     assert success.mean() >= 0.98, success.mean()
     assert ((out["success"] > 0) <= (out["done"] > 0)).all()
@@ -334,7 +338,7 @@ def test_oracle_recovers_from_any_free_state(env, expert):
     ps = ps.replace(pos=pos, facing=facing, best_dist=dist)
     state = state.replace(pipeline_state=ps)
     policy = lambda s: expert(s, jax.random.key(0))  # noqa: E731
-    out, _ = jax.jit(lambda s: _run(env, policy, s, env.params.max_steps))(state)
+    out, _ = _run(env, policy, state, env.params.max_steps)
     success = (out["success"] * out["live"]).sum(0)
     assert success.mean() >= 0.98, success.mean()
 
@@ -459,7 +463,7 @@ def test_render_session_writes_a_png(env, expert, tmp_path):
     n, steps = 4, 60
     state = jax.vmap(env.reset)(jax.random.split(jax.random.key(81), n))
     policy = lambda s: expert(s, jax.random.key(0))  # noqa: E731
-    out, _ = jax.jit(lambda s: _run(env, policy, s, steps))(state)
+    out, _ = _run(env, policy, state, steps)
     expert_control = np.zeros((steps, n), bool)
     expert_control[20:35] = True
     path = render_session(out["pos"], expert_control, out["done"] > 0, tmp_path / "s.png", title="t", env=env)
