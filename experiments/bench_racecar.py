@@ -4,7 +4,7 @@
                                         [--oracle]
 
 Each measurement jits ``lax.scan`` over ``--steps`` vmapped ``env.step`` calls with random key
-presses (drawn inside the scan; the cars start from ``reset_perturbed``, spread over the
+presses (drawn once beforehand; the cars start from ``reset_perturbed``, spread over the
 track), compiles it once, then times ``--repeats`` runs and reports the best. With
 ``--oracle`` a second column times the env driven by the oracle (expert + step per frame).
 Prints one markdown table row per batch size, after the jax version and device.
@@ -22,21 +22,18 @@ from envs.racecar import RaceCar, make_expert
 
 
 def make_run(env: RaceCar, batch: int, steps: int, oracle: bool = False):
+    """jit(run)(state, actions [steps, batch, 4]) -> (state, checksum)."""
     expert = make_expert(env)
+    key = jax.random.key(0)  # the oracle ignores its key
 
-    def run(state, key):
-        def body(carry, _):
-            st, k = carry
-            k, sub = jax.random.split(k)
+    def run(state, actions):
+        def body(st, action):
             if oracle:
-                action = jax.vmap(expert)(st, jax.random.split(sub, batch))
-            else:
-                press = jnp.asarray([0.7, 0.15, 0.3, 0.3])  # forward most of the time
-                action = (jax.random.uniform(sub, (batch, 4)) < press).astype(jnp.float32)
+                action = jax.vmap(expert, in_axes=(0, None))(st, key)
             st = jax.vmap(env.step)(st, action)
-            return (st, k), st.reward.sum()
+            return st, st.reward.sum()
 
-        (state, key), r = jax.lax.scan(body, (state, key), None, length=steps)
+        state, r = jax.lax.scan(body, state, actions)
         return state, r.sum()
 
     return jax.jit(run)
@@ -45,13 +42,16 @@ def make_run(env: RaceCar, batch: int, steps: int, oracle: bool = False):
 def measure(env: RaceCar, batch: int, steps: int, repeats: int, oracle: bool = False) -> float:
     keys = jax.random.split(jax.random.key(0), batch)
     state = jax.jit(jax.vmap(env.reset_perturbed))(keys)
+    press = jnp.asarray([0.7, 0.15, 0.3, 0.3])  # forward most of the time, some steering
+    # Keys drawn once, outside the timed runs, so that only the env (and oracle) are timed.
+    actions = (jax.random.uniform(jax.random.key(1), (steps, batch, 4)) < press).astype(jnp.float32)
     run = make_run(env, batch, steps, oracle)
-    out = run(state, jax.random.key(1))
+    out = run(state, actions)
     jax.block_until_ready(out)
     best = float("inf")
-    for i in range(repeats):
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        out = run(out[0], jax.random.key(2 + i))
+        out = run(out[0], actions)
         jax.block_until_ready(out)
         best = min(best, time.perf_counter() - t0)
     return batch * steps / best
