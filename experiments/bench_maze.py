@@ -6,7 +6,8 @@ warm-up call, best of ``--repeats``:
 * ``env``: ``Maze.step`` with fixed pseudo-random actions (a 64-entry table indexed by
   step and env, so that no action array of [T, B, 5] has to sit in memory);
 * ``env+oracle``: the oracle computes every action from the state, then the env steps;
-* ``oracle``: the difference of the two, per batched step and per env;
+* ``oracle``: the oracle alone on a batch of states that it nudges every iteration (no
+  env step), per batched step and per env;
 * ``reset``: ``Maze.reset`` of the whole batch (a library that auto-resets with
   ``jnp.where`` pays it every step).
 
@@ -65,6 +66,19 @@ def bench(env, expert, batch, steps, repeats):
         return s.obs.sum()
 
     @jax.jit
+    def oracle_only(s):
+        # the oracle on a state that moves a little every iteration (so that nothing is
+        # loop-invariant), without stepping the env
+        def body(s, t):
+            a = jax.vmap(expert, in_axes=(0, None))(s, jax.random.key(0))
+            ps = s.pipeline_state
+            ps = ps.replace(pos=ps.pos + 1e-4 * (a[:, :2] - 0.5), facing=ps.facing + 1e-3 * a[:, 4])
+            return s.replace(pipeline_state=ps), None
+
+        s, _ = jax.lax.scan(body, s, jnp.arange(steps))
+        return s.pipeline_state.pos.sum()
+
+    @jax.jit
     def resets(key):
         def body(acc, k):
             st = jax.vmap(env.reset)(jax.random.split(k, batch))
@@ -76,7 +90,8 @@ def bench(env, expert, batch, steps, repeats):
     t_env = _best_time(env_only, state, repeats=repeats)
     t_orc = _best_time(with_oracle, state, repeats=repeats)
     t_rst = _best_time(resets, jax.random.key(2), repeats=repeats)
-    oracle_step = max(t_orc - t_env, 0.0) / steps
+    t_alone = _best_time(oracle_only, state, repeats=repeats)
+    oracle_step = t_alone / steps
     return {
         "batch": batch,
         "env_steps_per_s": batch * steps / t_env,

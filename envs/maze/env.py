@@ -39,6 +39,7 @@ from envs.protocol import State, check_action_shape
 
 ACTION_SIZE = 5  # forward, backward, strafe left, strafe right, rotation
 POS_DIMS = 3
+_GOAL_CANDIDATES = 16
 
 
 @struct.dataclass
@@ -171,14 +172,18 @@ class Maze:
         off = jax.random.uniform(k_off, (2,), minval=p.radius, maxval=1.0 - p.radius)
         pos = block.astype(jnp.float32) + off
         facing = jax.random.uniform(k_face, (), minval=-jnp.pi, maxval=jnp.pi)
+        # goal: uniform over the blocks at least min_goal_dist away, by rejection among a
+        # few uniform candidates (exact unless all of them are too close, which the
+        # maze's size makes negligible; then the farthest candidate is taken)
         cell = self.nav.cell_of(pos)
-        dists = self.nav.fields[jnp.arange(n_goals) * self.nav.n_cells + cell]  # [G]
-        far = dists >= p.min_goal_dist
-        far = far | ~jnp.any(far)
-        goal_id = jax.random.categorical(k_goal, jnp.where(far, 0.0, -jnp.inf)).astype(jnp.int32)
+        cand = jax.random.randint(k_goal, (_GOAL_CANDIDATES,), 0, n_goals)
+        cand_dist = self.nav.distance(cand, cell)  # [K]
+        far = cand_dist >= p.min_goal_dist
+        pick = jnp.where(jnp.any(far), jnp.argmax(far), jnp.argmax(cand_dist))
+        goal_id = cand[pick].astype(jnp.int32)
+        dist = cand_dist[pick]
         jitter = jax.random.uniform(k_jit, (2,), minval=-p.goal_jitter, maxval=p.goal_jitter)
         goal = self.goal_blocks[goal_id].astype(jnp.float32) + 0.5 + jitter
-        dist = dists[goal_id]
         s = MazeState(
             pos=pos.astype(jnp.float32),
             facing=facing.astype(jnp.float32),
