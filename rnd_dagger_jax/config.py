@@ -22,14 +22,18 @@ from flax import struct
 from rnd_dagger_jax import spaces
 
 METHODS = ("bc", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_dagger")
+# SessionConfig.method = ANY compiles one session for every method: the method becomes the
+# vmappable ``HyperParams.method`` (an index into METHODS), so a methods x seeds batch shares
+# one compile and one sequence of env steps.
+ANY = "any"
 TASK_METRICS = ("success", "return")
 
 
 @dataclasses.dataclass(frozen=True)
 class SessionConfig:
-    """Static configuration of one active-imitation session (one method, one env)."""
+    """Static configuration of one active-imitation session (one env; one method, or ANY)."""
 
-    method: str
+    method: str  # one of METHODS, or ANY (the method is then HyperParams.method)
     action_space: spaces.ActionSpace
     n_envs: int = 16  # B: parallel envs per seed during collection
     samples_per_iteration: int = 1000  # T: expert-labelled samples added per iteration
@@ -57,7 +61,7 @@ class SessionConfig:
 
     @property
     def n_members(self) -> int:
-        return self.ensemble_size if self.method == "ensemble_dagger" else 1
+        return self.ensemble_size if self.method in ("ensemble_dagger", ANY) else 1
 
     @property
     def initial_size(self) -> int:
@@ -96,18 +100,25 @@ class HyperParams:
     hg_reaction_delay: jax.Array = 3  # frames of continuous risk before the human acts
     bc_lr: jax.Array = 1e-3
     rnd_lr: jax.Array = 1e-3
+    method: jax.Array = -1  # index into METHODS, read only by SessionConfig.method = ANY
 
     @staticmethod
     def create(**kw) -> "HyperParams":
         """Build with explicit dtypes (int32 counts, float32 values): no weak types."""
-        ints = {"min_expert_time", "hg_reaction_delay"}
+        ints = {"min_expert_time", "hg_reaction_delay", "method"}
         base = dataclasses.asdict(HyperParams())
-        base.update(kw)
-        unknown = set(kw) - set(dataclasses.asdict(HyperParams()))
+        unknown = set(kw) - set(base)
         if unknown:
             raise ValueError(
                 f"HyperParams: unknown field(s) {sorted(unknown)}; allowed: {sorted(base)}"
             )
+        base.update(kw)
+        if isinstance(base["method"], str):
+            if base["method"] not in METHODS:
+                raise ValueError(
+                    f"HyperParams.method = {base['method']!r} is not a known method; allowed: "
+                    + ", ".join(METHODS))
+            base["method"] = METHODS.index(base["method"])
         return HyperParams(
             **{k: jnp.asarray(v, jnp.int32 if k in ints else jnp.float32) for k, v in base.items()}
         )
@@ -122,10 +133,10 @@ def _positive_int(cfg: SessionConfig, name: str, allow_zero: bool = False) -> No
 
 
 def validate_config(cfg: SessionConfig) -> None:
-    if cfg.method not in METHODS:
+    if cfg.method not in METHODS + (ANY,):
         raise ValueError(
             f"SessionConfig.method = {cfg.method!r} is not a known method; allowed: "
-            + ", ".join(METHODS)
+            + ", ".join(METHODS + (ANY,))
         )
     spaces.validate_space(cfg.action_space)
     for name in (
@@ -167,7 +178,7 @@ _FACTORS = (
 )
 
 
-def validate_hyperparams(hp: HyperParams) -> None:
+def validate_hyperparams(hp: HyperParams, any_method: bool = False) -> None:
     """Check concrete hyperparameters (a grid: every point). Traced values are skipped."""
     import numpy as np
 
@@ -196,6 +207,11 @@ def validate_hyperparams(hp: HyperParams) -> None:
     v = values("beta0")
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0) or np.any(v > 1)):
         raise ValueError(f"HyperParams.beta0 = {v.tolist()!r} is invalid; allowed: 0 <= beta0 <= 1")
+    v = values("method")
+    if any_method and v is not None and (np.any(v < 0) or np.any(v >= len(METHODS))):
+        raise ValueError(
+            f"HyperParams.method = {v.tolist()!r} is invalid for SessionConfig.method = 'any'; "
+            f"allowed: indices 0..{len(METHODS) - 1} of " + ", ".join(METHODS))
     for name in ("min_expert_time", "hg_reaction_delay"):
         v = values(name)
         if v is not None and np.any(v < 0):

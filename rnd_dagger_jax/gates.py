@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from rnd_dagger_jax.config import ANY, METHODS
+
 
 @struct.dataclass
 class GateState:
@@ -122,6 +124,7 @@ METHOD_PROPERTIES = {
     "ensemble_dagger": MethodProperties(True, False, True, True, False, True),
     "hg_dagger": MethodProperties(True, False, False, True, False, False),
     "rnd_dagger": MethodProperties(True, False, False, False, True, False),
+    "expert": MethodProperties(True, False, True, True, False, False),  # D0 and reference row
 }
 
 
@@ -135,8 +138,21 @@ class Measures:
     risk: jax.Array  # the env's privileged risk signal (HG's simulated human)
 
 
+def prop(method: str, name: str, hp):
+    """A method's property: a Python bool for a static method; for ANY, the value for
+    ``hp.method``, traced."""
+    if method != ANY:
+        return getattr(METHOD_PROPERTIES[method], name)
+    return jnp.array([getattr(METHOD_PROPERTIES[m], name) for m in METHODS])[hp.method]
+
+
 def apply_gate(method: str, gate: GateState, m: Measures, th, hp, beta, key):
-    """Dispatch on the (static) method name: ``-> (gate state, expert_drives [B])``."""
+    """Dispatch on the method name: ``-> (gate state, expert_drives [B])``. For ANY every
+    gate runs (they are cheap) and ``hp.method`` picks one."""
+    if method == ANY:
+        outs = [apply_gate(name, gate, m, th, hp, beta, key) for name in METHODS]
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+        return jax.tree.map(lambda x: x[hp.method], stacked)
     w = hp.min_expert_time
     if method == "rnd_dagger":
         return rnd_dagger_gate(gate, m.rnd_error, th.lam, w)
@@ -150,4 +166,7 @@ def apply_gate(method: str, gate: GateState, m: Measures, th, hp, beta, key):
         return dagger_gate(gate, key, beta)
     if method == "expert":
         return expert_gate(gate)
+    if method == "bc":  # the policy drives (BC never collects; this serves pictures only)
+        expert = jnp.zeros_like(gate.expert_in_control)
+        return gate.replace(expert_in_control=expert), expert
     raise ValueError(f"no gate for method {method!r}")

@@ -22,7 +22,7 @@ from flax import struct
 
 from rnd_dagger_jax import bc, gates, normalize, rnd, spaces
 from rnd_dagger_jax import buffer as buffer_lib
-from rnd_dagger_jax.config import SessionConfig
+from rnd_dagger_jax.config import ANY, METHODS, SessionConfig
 from rnd_dagger_jax.thresholds import Thresholds
 
 
@@ -89,7 +89,15 @@ class Rollout:
         self.env, self.expert, self.cfg = env, expert, cfg
         self.policy_net, self.rnd_target, self.rnd_predictor = policy_net, rnd_target, rnd_predictor
         self.space = cfg.action_space
-        self.props = gates.METHOD_PROPERTIES[cfg.method]
+
+    def policy_mean(self, member_means: jax.Array, method: str, hp) -> jax.Array:
+        """The learner's expected action from its members' ``[N, ..., a]``: the ensemble
+        mean for Ensemble-DAgger, member 0 for single-policy methods (under ANY every
+        method trains N members and uses what its own method prescribes)."""
+        if method != ANY:
+            return jnp.mean(member_means, axis=0)
+        return jnp.where(hp.method == METHODS.index("ensemble_dagger"),
+                         jnp.mean(member_means, axis=0), member_means[0])
 
     # --- env plumbing -------------------------------------------------------------------
     def reset_batch(self, key: jax.Array, n: int):
@@ -122,18 +130,19 @@ class Rollout:
 
         means = bc.member_means(self.policy_net, self.space, learner.policy_params,
                                 normalize.normalize(learner.stats, obs))  # [N, B, a]
-        mean = jnp.mean(means, axis=0)
+        mean = self.policy_mean(means, method, hp)
         a_pi = self.space.act(mean)
         a_exp = jax.vmap(self.expert)(state, jax.random.split(k_exp, n))  # [B, a]
 
         window = rnd.history_flat(carry.history)  # [B, (H+1) d]
-        if self.props.uses_rnd and method != "expert":
+        if method == ANY or gates.prop(method, "uses_rnd", hp):
             rnd_stats = normalize.tile(learner.stats, self.cfg.history_length + 1)
             rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
                                   normalize.normalize(rnd_stats, window))
         else:
             rnd_error = jnp.zeros((n,), jnp.float32)
-        risk = state.info["risk"] if method == "hg_dagger" else jnp.zeros((n,), jnp.float32)
+        risk = state.info.get("risk", jnp.zeros((n,), jnp.float32)) if method in ("hg_dagger", ANY) \
+            else jnp.zeros((n,), jnp.float32)
         measures = gates.Measures(
             rnd_error=rnd_error,
             discrepancy=spaces.discrepancy(a_exp, mean),
@@ -150,7 +159,7 @@ class Rollout:
         history = rnd.history_push(carry.history, next_state.obs, done)
 
         rnd_input = window if self.cfg.history_length > 0 else jnp.zeros((n, 0), jnp.float32)
-        labelled = expert | self.props.labels_all_frames if method != "expert" else expert
+        labelled = expert | gates.prop(method, "labels_all_frames", hp)
         finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,
                       jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
@@ -159,8 +168,8 @@ class Rollout:
         inc = Counters(
             context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),
             expert_frames=n_expert,
-            total_expert_time=jnp.int32(n) if self.props.queries_every_frame else n_expert,
-            watched_frames=jnp.int32(n) if self.props.watched_every_frame else n_expert,
+            total_expert_time=jnp.where(gates.prop(method, "queries_every_frame", hp), n, n_expert).astype(jnp.int32),
+            watched_frames=jnp.where(gates.prop(method, "watched_every_frame", hp), n, n_expert).astype(jnp.int32),
             env_steps=jnp.int32(n),
             episodes=jnp.sum(done.astype(jnp.int32)),
             rejected_nonfinite=jnp.sum((labelled & ~finite).astype(jnp.int32)),
@@ -249,10 +258,11 @@ class Rollout:
             body, (state, jnp.zeros((e,), bool), zeros, zeros), jax.random.split(key, self.cfg.eval_steps))
         return jnp.mean(success) if self.cfg.task_metric == "success" else jnp.mean(ret)
 
-    def policy_act_fn(self, learner: Learner):
+    def policy_act_fn(self, learner: Learner, method: str, hp):
         def act(state, key):
-            return bc.act(self.policy_net, self.space, learner.policy_params,
-                          normalize.normalize(learner.stats, state.obs))
+            means = bc.member_means(self.policy_net, self.space, learner.policy_params,
+                                    normalize.normalize(learner.stats, state.obs))
+            return self.space.act(self.policy_mean(means, method, hp))
         return act
 
     def expert_act_fn(self):

@@ -25,7 +25,7 @@ from flax import struct
 
 from rnd_dagger_jax import bc, gates, networks, normalize, rnd, spaces, thresholds
 from rnd_dagger_jax import buffer as buffer_lib
-from rnd_dagger_jax.config import HyperParams, SessionConfig, validate_config, validate_hyperparams
+from rnd_dagger_jax.config import ANY, HyperParams, SessionConfig, validate_config, validate_hyperparams
 from rnd_dagger_jax.rollout import Counters, Learner, Rollout, RolloutCarry
 
 
@@ -76,7 +76,7 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
     """All checks that can be made before compiling. Returns the observation size."""
     validate_config(cfg)
     if hp is not None:
-        validate_hyperparams(hp)
+        validate_hyperparams(hp, any_method=cfg.method == ANY)
     state = jax.eval_shape(env.reset, jax.random.key(0))
     if state.obs.ndim != 1:
         raise ValueError(f"env.reset(key).obs has shape {state.obs.shape}; expected a flat [obs_dim] vector")
@@ -112,7 +112,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     """Build the session's pure functions. ``hp``, if given, is validated now too."""
     obs_dim = validate(cfg, hp, env, expert)
     space = cfg.action_space
-    props = gates.METHOD_PROPERTIES[cfg.method]
+    method = cfg.method
+    trains_rnd = method == ANY or gates.METHOD_PROPERTIES[method].uses_rnd
     policy_net = networks.policy_network(cfg.policy_hidden, space.out_size)
     rnd_target, rnd_predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
     ro = Rollout(env, expert, cfg, policy_net, rnd_target, rnd_predictor)
@@ -122,12 +123,12 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     def learner_of(s: SessionState) -> Learner:
         return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
 
-    def dataset_means(policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
+    def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
         valid = buffer_lib.valid(buf)
         means = bc.member_means(policy_net, space, policy_params, normalize.normalize(stats, buf.obs))
-        disc = spaces.discrepancy(buf.action, jnp.mean(means, axis=0))
+        disc = spaces.discrepancy(buf.action, ro.policy_mean(means, method, hp))
         doubt = spaces.doubt(means)
-        if props.uses_rnd:
+        if trains_rnd:
             err = rnd.error(rnd_target, rnd_predictor, rnd_state,
                             normalize.normalize(rnd_stats(stats), rnd.inputs(buf)))
         else:
@@ -145,10 +146,10 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
                                    cfg.bc_updates, cfg.bc_batch_size)
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
-        if props.uses_rnd:
+        if trains_rnd:
             rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
                                             rnd_stats(stats), k_rnd, cfg.rnd_updates, cfg.rnd_batch_size)
-        th = thresholds.compute(hp, dataset_means(policy.params, rnd_state, stats, s.buffer))
+        th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer))
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
 
@@ -183,7 +184,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                                       s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf)
         s, bc_loss, rnd_loss = learn(hp, s, k_learn)
-        perf = ro.evaluate(ro.policy_act_fn(learner_of(s)), k_eval)
+        perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
 
     def iterate(hp: HyperParams, s: SessionState):
@@ -191,16 +192,19 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         s = s.replace(key=key)
         steps = jnp.zeros((), jnp.int32)
         bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
-        if props.collects:
+        collects = gates.prop(method, "collects", hp)
+        if method == ANY or collects:
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
             beta = hp.beta0 ** s.iteration.astype(jnp.float32)
+            quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
             carry, buf, counters, steps = ro.collect(
-                cfg.method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters,
-                cfg.samples_per_iteration, cfg.step_cap)
+                method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
             s = s.replace(carry=carry, buffer=buf, counters=counters)
-            s, bc_loss, rnd_loss = learn(hp, s, k_learn)
+            learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
+            # under ANY, BC's lanes keep the policy of iteration 0, as BC does
+            s = select_tree(collects, learned, s)
         s = s.replace(iteration=s.iteration + 1)
-        perf = ro.evaluate(ro.policy_act_fn(learner_of(s)), k_eval)
+        perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):
@@ -214,10 +218,16 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     def trace(hp: HyperParams, s: SessionState, n_chunks: int):
         """Frames of a gated rollout from the session's current state (for pictures)."""
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
-        method = cfg.method if props.collects else "expert"
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
     return Session(cfg, init, iterate, run, evaluate_expert, trace, ro)
+
+
+def select_tree(pred, on_true, on_false):
+    """``on_true`` where the scalar ``pred`` holds (a Python bool short-circuits)."""
+    if isinstance(pred, bool):
+        return on_true if pred else on_false
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
 def seed_keys(seed: int, n_seeds: int) -> jax.Array:

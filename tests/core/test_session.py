@@ -140,15 +140,18 @@ def test_iteration_traced_once_over_k_iterations():
 
 def test_hyperparameter_grid_vmaps_in_one_compile():
     session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=1), HP)
-    grid = jax.tree.map(lambda *x: jnp.stack(x), HyperParams.create(lambda_factor=1.0, min_expert_time=0),
-                        HyperParams.create(lambda_factor=4.0, min_expert_time=10))
+    points = [HyperParams.create(lambda_factor=2.0, min_expert_time=0),
+              HyperParams.create(lambda_factor=8.0, min_expert_time=0),
+              HyperParams.create(lambda_factor=2.0, min_expert_time=10)]
+    grid = jax.tree.map(lambda *x: jnp.stack(x), *points)
     run = jax.jit(jax.vmap(jax.vmap(session.run, in_axes=(None, 0)), in_axes=(0, None)))
     _, m = run(grid, seed_keys(0, 2))
     lam = np.asarray(m.thresholds.lam)  # [grid, seeds, K+1]
     np.testing.assert_allclose(lam[1, :, 0], 4.0 * lam[0, :, 0], rtol=1e-5)  # same D0, same RND
-    # a higher threshold and a longer hold: fewer, longer interventions
+    # a minimal expert time: longer interventions (frames per take-over)
     cs = np.asarray(m.context_switches)[:, :, -1]
-    assert (cs[1] <= cs[0]).all()
+    ef = np.asarray(m.expert_frames)[:, :, -1]
+    assert (ef[2] / cs[2] > ef[0] / cs[0]).all()
 
 
 def test_nan_observations_are_reported_not_trained_on():
@@ -181,3 +184,27 @@ def test_discrete_action_spaces_run(action):
     _, m = jax.jit(session.run)(HP, jax.random.key(0))
     assert np.asarray(m.dataset_size).tolist() == [B * STEPS0, B * STEPS0 + T]
     assert float(m.task_performance[-1]) > 0.5
+
+
+def test_all_methods_share_one_compiled_session():
+    """SessionConfig.method = 'any': methods x seeds in one program, each lane its method."""
+    session = make_session(ENV, EXPERT, config("any"), HyperParams.create(method="bc"))
+    hps = [HyperParams.create(method=m, min_expert_time=2, hg_risk_threshold=0.9) for m in METHODS]
+    grid = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+    run = jax.jit(jax.vmap(jax.vmap(session.run, in_axes=(None, 0)), in_axes=(0, None)))
+    _, m = run(grid, seed_keys(0, 2))
+    size = np.asarray(m.dataset_size)  # [methods, seeds, K+1]
+    n0 = B * STEPS0
+    for i, method in enumerate(METHODS):
+        steps, ef, tet = (np.asarray(getattr(m, k))[i] for k in ("env_steps", "expert_frames", "total_expert_time"))
+        if method == "bc":
+            assert (size[i] == n0).all() and (steps == 0).all()
+            # BC keeps its iteration-0 policy: its thresholds (functions of it) never change
+            beta_h = np.asarray(m.thresholds.beta_h)[i]
+            assert (beta_h == beta_h[:, :1]).all() and (beta_h > 0).all()
+        elif method != "hg_dagger":
+            assert size[i].tolist() == [[n0 + k * T for k in range(K + 1)]] * 2, method
+        if method in ("dagger", "lazy_dagger", "ensemble_dagger"):
+            assert (tet == steps).all(), method
+        if method in ("rnd_dagger", "hg_dagger"):
+            assert (tet == ef).all(), method

@@ -28,7 +28,7 @@ def error_of(config=None, hp=None, env=ENV, expert=EXPERT):
 def test_unknown_method():
     assert error_of(cfg(method="rnd-dagger")) == (
         "SessionConfig.method = 'rnd-dagger' is not a known method; allowed: bc, dagger, "
-        "lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
+        "lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger, any")
 
 
 @pytest.mark.parametrize("value", [0, -5])
@@ -96,3 +96,11 @@ def test_env_rejects_wrong_action_shape():
 
 def test_bad_space():
     assert error_of(cfg(action_space="box")).startswith("action_space = 'box' is not an action space")
+
+
+def test_any_method_needs_a_method_index():
+    assert error_of(cfg(method="any"), hp=HyperParams.create()) == (
+        "HyperParams.method = -1 is invalid for SessionConfig.method = 'any'; allowed: indices "
+        "0..5 of bc, dagger, lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
+    with pytest.raises(ValueError, match="HyperParams.method = 'rnd' is not a known method"):
+        HyperParams.create(method="rnd")
