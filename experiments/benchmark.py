@@ -112,92 +112,140 @@ def device_name() -> str:
     return f"{d.platform}: {d.device_kind}"
 
 
-def run_one(env_name: str, method: str, args, run: dict, bar_factory) -> dict:
-    """One (env, method): a vmapped session over the seeds, checkpointed per iteration."""
+def _config_record(cfg, hp_kwargs: dict) -> dict:
+    import numpy as np
+    rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "action_space"}
+    rec["action_space"] = repr(cfg.action_space)
+    rec.update({k: (v if isinstance(v, str) else float(np.asarray(v))) for k, v in hp_kwargs.items()})
+    return rec
+
+
+def run_expert(env_name: str, args, bar_factory) -> dict:
+    """The expert-only reference row: the expert's task performance, nothing collected."""
     import jax
+    import numpy as np
+
+    from experiments import presets
+    from rnd_dagger_jax import SessionConfig, make_session, seed_keys
+
+    folder = args.out / env_name / "expert"
+    final = folder / "metrics.json"
+    if final.exists():
+        return json.loads(final.read_text())
+    folder.mkdir(parents=True, exist_ok=True)
+    spec = presets.ENV_SPECS[env_name]
+    static, _ = presets.method_settings(env_name, "bc", args.preset)
+    cfg = SessionConfig(method="bc", **static)
+    env, expert = spec.build()
+    session = make_session(env, expert, cfg)
+    keys = seed_keys(0, args.seeds)
+    t0 = time.perf_counter()
+    bar = bar_factory(f"{env_name}/expert", cfg.n_iterations + 1)
+    evaluate = jax.jit(jax.vmap(session.evaluate_expert))
+    iterations = []
+    for i in range(cfg.n_iterations + 1):
+        perf = np.asarray(evaluate(jax.vmap(lambda k: jax.random.fold_in(k, i))(keys)))
+        zeros = [0] * args.seeds
+        iterations.append({"iteration": i, "dataset_size": zeros, "task_performance": perf.tolist(),
+                           "context_switches": zeros, "expert_frames": zeros, "total_expert_time": zeros})
+        bar.update(1)
+    bar.close()
+    out = {"env": env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
+           "config": _config_record(cfg, {}), "jax_version": jax.__version__, "device": device_name(),
+           "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
+    final.write_text(json.dumps(out, indent=1))
+    return out
+
+
+def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
+    """All learning methods of one env as ONE compiled program (SessionConfig.method =
+    'any'): vmap over methods of vmap over seeds, checkpointed after every iteration."""
+    import jax
+    import jax.numpy as jnp
     import numpy as np
 
     from experiments import checkpoint, presets
     from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
+    finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
+    if all(f.exists() for f in finals.values()):
+        return {m: json.loads(f.read_text()) for m, f in finals.items()}
     spec = presets.ENV_SPECS[env_name]
-    folder = args.out / env_name / method
-    folder.mkdir(parents=True, exist_ok=True)
-    final = folder / "metrics.json"
-    if final.exists():
-        return json.loads(final.read_text())
-
-    static, dynamic = presets.method_settings(env_name, method, args.preset)
-    session_method = "bc" if method == "expert" else method
-    cfg = SessionConfig(method=session_method, **static)
-    hp = HyperParams.create(**dynamic)
+    static, dynamic = presets.env_settings(env_name, methods, args.preset)
+    cfg = SessionConfig(method="any", **static)
+    hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
+    hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
     env, expert = spec.build()
     session = make_session(env, expert, cfg, hp)
     keys = seed_keys(0, args.seeds)
-    config = {**{k: (v if not dataclasses.is_dataclass(v) else repr(v))
-                 for k, v in dataclasses.asdict(cfg).items() if k != "action_space"},
-              "action_space": repr(cfg.action_space),
-              **{k: float(np.asarray(v)) for k, v in dataclasses.asdict(hp).items()}}
-    meta = {"env": env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
-            "config": config, "jax_version": jax.__version__, "device": device_name()}
+    configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}) for m in methods}
+    folder = args.out / env_name
+    ckpt = checkpoint.SessionCheckpointer(folder / "checkpoint",
+                                          {**run, "env": env_name, "session_methods": methods, "configs": configs})
+    over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
+    init = jax.jit(jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None)))
+    step = jax.jit(jax.vmap(over_seeds(session.iterate, (None, 0)), in_axes=(0, 0)), donate_argnums=(1,))
     t0 = time.perf_counter()
-    bar = bar_factory(f"{env_name}/{method}", cfg.n_iterations + 1)
-
-    if method == "expert":
-        evaluate = jax.jit(jax.vmap(session.evaluate_expert))
-        iterations = []
-        for i in range(cfg.n_iterations + 1):
-            perf = np.asarray(evaluate(jax.vmap(lambda k: jax.random.fold_in(k, i))(keys)))
-            zeros = [0] * args.seeds
-            iterations.append({"iteration": i, "dataset_size": zeros, "task_performance": perf.tolist(),
-                               "context_switches": zeros, "expert_frames": zeros, "total_expert_time": zeros})
-            bar.update(1)
-        bar.close()
-        out = {**meta, "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
-        final.write_text(json.dumps(out, indent=1))
-        return out
-
-    ckpt = checkpoint.SessionCheckpointer(folder / "checkpoint", {**run, "env": env_name, "method": method,
-                                                                  "config": config})
-    init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
-    step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)), donate_argnums=(1,))
+    bar = bar_factory(f"{env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
     restored = None
     if ckpt.latest() is not None:
-        abstract = jax.eval_shape(init, hp, keys)[0]
-        restored = ckpt.restore(abstract)
+        restored = ckpt.restore(jax.eval_shape(init, hp, keys)[0])
     if restored is None:
         state, m = init(hp, keys)
-        iterations = [to_lists(m)]
+        iterations = [to_lists_per_method(m, methods)]
         start = 0
         ckpt.save(0, state, iterations)
     else:
         start, state, iterations = restored
     bar.update(start + 1)
-    trace_file = folder / "trace.npz"
     for i in range(start, cfg.n_iterations):
-        if i + 1 == args.picture_iteration and not trace_file.exists() and spec.render is not None:
-            save_trace(session, hp, state, trace_file, cfg)
+        if i + 1 == args.picture_iteration:
+            save_traces(session, hp, state, methods, folder, cfg)
         state, m = step(hp, state)
-        iterations.append(to_lists(m))
+        iterations.append(to_lists_per_method(m, methods))
         ckpt.save(i + 1, state, iterations)
         bar.update(1)
     bar.close()
-    out = {**meta, "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
-    final.write_text(json.dumps(out, indent=1))
+    wall = time.perf_counter() - t0
+    out = {}
+    for j, method in enumerate(methods):
+        res = {"env": env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
+               "config": configs[method], "jax_version": jax.__version__, "device": device_name(),
+               "wall_time_s": wall, "wall_time_shared_with": methods,
+               "iterations": [it[method] for it in iterations]}
+        finals[method].parent.mkdir(parents=True, exist_ok=True)
+        finals[method].write_text(json.dumps(res, indent=1))
+        out[method] = res
     return out
 
 
-def save_trace(session, hp, state, path: pathlib.Path, cfg, n_envs: int = 4) -> None:
-    """Frames of seed 0's next collection round (the same frames the round will see)."""
+def to_lists_per_method(m, methods) -> dict:
+    import jax
+    return {method: to_lists(jax.tree.map(lambda x: x[j], m)) for j, method in enumerate(methods)}
+
+
+PICTURE_METHODS = ("rnd_dagger", "lazy_dagger", "ensemble_dagger")
+
+
+def save_traces(session, hp, state, methods, folder: pathlib.Path, cfg, n_envs: int = 4) -> None:
+    """Frames of seed 0's next collection round for the methods that have maps (the same
+    frames that round will see, as ``trace`` replays the collection's keys)."""
     import jax
     import numpy as np
 
-    s0 = jax.tree.map(lambda x: x[0], state)
     n_chunks = max(1, (2 * cfg.eval_steps) // cfg.chunk_steps)
-    frames = jax.jit(session.trace, static_argnums=2)(hp, s0, n_chunks)
-    np.savez_compressed(path, pos=np.asarray(frames.pos)[:, :n_envs],
-                        expert=np.asarray(frames.expert)[:, :n_envs],
-                        done=np.asarray(frames.done)[:, :n_envs])
+    trace = jax.jit(session.trace, static_argnums=2)
+    for j, method in enumerate(methods):
+        path = folder / method / "trace.npz"
+        if method not in PICTURE_METHODS or path.exists():
+            continue
+        hp_j = jax.tree.map(lambda x: x[j], hp)
+        s_j0 = jax.tree.map(lambda x: x[j, 0], state)
+        frames = trace(hp_j, s_j0, n_chunks)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, pos=np.asarray(frames.pos)[:, :n_envs],
+                            expert=np.asarray(frames.expert)[:, :n_envs],
+                            done=np.asarray(frames.done)[:, :n_envs])
 
 
 def main(argv=None) -> int:
@@ -227,8 +275,12 @@ def main(argv=None) -> int:
     bar_factory = lambda desc, total: tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, file=sys.stdout)
     try:
         for env_name in args.envs:
-            for method in args.methods:
-                results[(env_name, method)] = run_one(env_name, method, args, run, bar_factory)
+            if "expert" in args.methods:
+                results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
+            learners = [m for m in args.methods if m != "expert"]
+            if learners:
+                for method, res in run_env(env_name, learners, args, run, bar_factory).items():
+                    results[(env_name, method)] = res
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

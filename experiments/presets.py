@@ -169,3 +169,15 @@ PAPER_TABLE6 = {
     "rnd_dagger": {"racecar": "16664 ± 73", "halfcheetah": "11968 ± 107", "maze": "16173 ± 44"},
     "ensemble_dagger": {"racecar": "31394 ± 506", "halfcheetah": "21535 ± 774", "maze": "51434 ± 1507"},
 }
+
+
+def env_settings(env: str, methods, preset: str):
+    """For one compiled session of several methods: the env's static config (the static
+    knobs of every method merged: they only matter to the method that reads them) and each
+    method's HyperParams kwargs."""
+    static, dynamic = {}, {}
+    for m in methods:
+        st, dy = method_settings(env, m, preset)
+        static.update(st)
+        dynamic[m] = dy
+    return static, dynamic
