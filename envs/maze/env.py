@@ -44,7 +44,12 @@ _GOAL_CANDIDATES = 16
 
 @struct.dataclass
 class MazeParams:
-    """Everything that defines a Maze; static (hashable), it shapes the env's tables."""
+    """Everything that defines a Maze; static (hashable), it shapes the env's tables.
+
+    Lengths are in blocks (the maze's unit). ``min_goal_dist`` is along the shortest path;
+    goals are drawn by rejection among 16 uniform candidates, so a value that leaves few
+    blocks far enough falls back to the farthest candidate.
+    """
 
     layout: str = struct.field(pytree_node=False, default=layout_lib.MAZE_12X12)
     radius: float = struct.field(pytree_node=False, default=0.2)  # disc radius, blocks
