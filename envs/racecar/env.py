@@ -94,6 +94,12 @@ class RaceCar:
         return t[0], t[1]
 
     def risk(self, car: CarState) -> jax.Array:
+        """[] The simulated human's alarm: > 1.0 means "a human would take over now".
+
+        The max of four terms, each 1.0 at its threshold (``RaceCarParams.risk_*``): heading
+        error against the track direction, closeness of the car's side to a wall, forward
+        speed above the reference speed 12 m ahead, decisions without a new checkpoint.
+        """
         p = self.params
         g = self.arrays
         tx, ty = self._tangent(car.s)
