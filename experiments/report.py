@@ -33,13 +33,14 @@ def _ranked_cells(results, envs, methods, field, skip=()):
                 continue
             v = last(r, field)
             means[m] = (v.mean(), v.std())
-        order = sorted((m for m in means if m != "expert"), key=lambda m: means[m][0],
-                       reverse=not LOWER_IS_BETTER[field])
+        ranked = sorted({round(means[m][0], 6) for m in means if m != "expert"},
+                        reverse=not LOWER_IS_BETTER[field])
         for m, (mu, sd) in means.items():
             text = f"{fmt(mu, field, env)} ± {fmt(sd, field, env)}"
-            if order and m == order[0]:
+            rank = ranked.index(round(mu, 6)) if m != "expert" else None
+            if rank == 0:  # ties share a rank
                 text = f"**{text}**"
-            elif len(order) > 1 and m == order[1]:
+            elif rank == 1:
                 text = f"<u>{text}</u>"
             cells[(env, m)] = text
     return cells

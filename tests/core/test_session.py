@@ -208,3 +208,15 @@ def test_all_methods_share_one_compiled_session():
             assert (tet == steps).all(), method
         if method in ("rnd_dagger", "hg_dagger"):
             assert (tet == ef).all(), method
+
+
+def test_no_host_round_trip_inside_an_iteration():
+    session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=2), HP)
+    init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
+    step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)))
+    state, _ = init(HP, seed_keys(0, 2))
+    step.lower(HP, state).compile()
+    with jax.transfer_guard("disallow"):
+        state, m = step(HP, state)
+        state, m = step(HP, state)
+    assert np.asarray(m.dataset_size).tolist() == [B * STEPS0 + 2 * T] * 2

@@ -87,22 +87,23 @@ def test_seeds_x_envs_vmap_traces_once_matches_flat(env, nested_reset):
 
 def test_time_limit_sets_done_and_truncation_without_reset():
     short = HalfCheetah(episode_length=3)
-    step = jax.jit(short.step)
-    s = short.reset(jax.random.key(2))
+    # a batch of one: the unbatched MJX step compiles twice as slowly on the CPU
+    step = jax.jit(jax.vmap(short.step))
+    s = jax.jit(jax.vmap(short.reset))(jax.random.split(jax.random.key(2), 1))
     dones, truncs, xs = [], [], []
     for _ in range(4):
-        s = step(s, jnp.ones((6,), jnp.float32))
-        dones.append(float(s.done))
-        truncs.append(float(s.info["truncation"]))
-        xs.append(np.asarray(s.pipeline_state.q))
+        s = step(s, jnp.ones((1, 6), jnp.float32))
+        dones.append(float(s.done[0]))
+        truncs.append(float(s.info["truncation"][0]))
+        xs.append(np.asarray(s.pipeline_state.q[0]))
     assert dones == [0.0, 0.0, 1.0, 1.0]  # done from the limit on; no auto-reset
     assert truncs == dones
-    assert int(s.info["steps"]) == 4
+    assert int(s.info["steps"][0]) == 4
     assert not np.allclose(xs[3], xs[2])  # still stepping the same episode
 
 
-def test_wrong_action_shape_raises(env):
-    state = env.reset(jax.random.key(0))
+def test_wrong_action_shape_raises(env, nested_reset):
+    state = jax.tree.map(lambda a: a[0, 0], nested_reset)
     with pytest.raises(ValueError, match=r"HalfCheetah.step: action has shape \(5,\), expected \(6,\)"):
         jax.eval_shape(env.step, state, jnp.zeros((5,)))
 
@@ -169,6 +170,7 @@ def test_expert_forward_progress_matches_record(env, expert_config):
     recorded = ev[f"return_first_{ROLLOUT}_mean"]
     # the recorded 100-step return is consistent with the recorded 1000-step return
     assert 0.4 * ev["return_mean"] * ROLLOUT / 1000 < recorded < 1.2 * ev["return_mean"] * ROLLOUT / 1000
+    print(f"CPU {ROLLOUT}-step return {ret.mean():.1f} (recorded on the GPU: {recorded:.1f})")
     assert abs(ret.mean() - recorded) < 0.25 * recorded, (ret, recorded)
     assert np.all(x > 0.3 * ev[f"x_first_{ROLLOUT}_mean"])  # every env ran forward
     assert np.all(risk < 1.0)
