@@ -57,7 +57,7 @@ PPO_CONFIG = ppo.PPOConfig(
 SMOKE_OVERRIDES = dict(total_timesteps=2 * 256 * 20, num_envs=256, num_steps=20, num_minibatches=4, update_epochs=2)
 EVAL_EPISODES = 64
 EVAL_SEED = 1_000_003
-SELECT_LAST_UPDATES = 10  # seeds are ranked by their mean episode return over these
+SELECT_LAST_EPISODES = 3  # seeds are ranked by the mean return of their last episode ends
 EARLY_STEPS = 100  # the CPU test rolls the expert out this long: record its return there
 BC_EPISODES = (1, 4, 16)
 BC_EVAL_EPISODES = 16
@@ -131,6 +131,16 @@ def summarize(traj: dict, episode_length: int) -> dict:
         "risk_above_1_frac": float(np.mean(np.asarray(traj["risk"]) > 1.0)),
         "done_on_last_step": bool(np.all(np.asarray(traj["done"])[-1] == 1.0)),
     }
+
+
+def last_returns(curve: np.ndarray, k: int = SELECT_LAST_EPISODES) -> float:
+    """Mean of the last ``k`` finite entries of a per-update return curve (-inf if none).
+
+    The curve is NaN in updates where no episode ended: with 1000-step episodes and
+    envs that all start together, episodes end only every 1000 / num_steps updates.
+    """
+    finite = curve[np.isfinite(curve)]
+    return float(finite[-k:].mean()) if finite.size else -np.inf
 
 
 def policy_layers(params: dict) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -242,7 +252,7 @@ def main(argv=None):
 
     def progress(index, metrics):
         i = int(np.asarray(index).reshape(-1)[0])
-        if i % 5 == 0 or i == config.num_updates - 1:
+        if i % 5 == 0 or i == config.num_updates - 1 or np.any(np.asarray(metrics["episodes"]) > 0):
             ret = np.round(np.asarray(metrics["episode_return"]), 1)
             kl = np.round(np.asarray(metrics["approx_kl"]), 4)
             sc = np.round(np.asarray(metrics["mean_scale"]), 3)
@@ -282,11 +292,10 @@ def main(argv=None):
           f"({sps:,.0f} env steps/s over all seeds)", flush=True)
 
     curves = {k: np.asarray(v).tolist() for k, v in metrics.items()}
-    last = np.asarray(metrics["episode_return"])[:, -SELECT_LAST_UPDATES:]
-    score = np.nanmean(np.where(np.isfinite(last), last, np.nan), axis=1) if np.isfinite(last).any() else np.zeros(len(seeds))
-    score = np.nan_to_num(score, nan=-np.inf)
+    score = np.array([last_returns(r) for r in np.asarray(metrics["episode_return"])])
     best = int(np.argmax(score))
-    print(f"seed scores (last {SELECT_LAST_UPDATES} updates): {dict(zip(seeds, [round(float(x), 1) for x in score]))}; keeping seed {seeds[best]}", flush=True)
+    print(f"seed scores (mean of the last {SELECT_LAST_EPISODES} episode returns): "
+          f"{dict(zip(seeds, [round(float(x), 1) for x in score]))}; keeping seed {seeds[best]}", flush=True)
     chosen = jax.tree.map(lambda a: a[best], params)
 
     network = {

@@ -38,10 +38,11 @@ SOLVER_OPTIONS = {"iterations": 4, "ls_iterations": 6}
 
 # Range of the torso pitch (rad, joint ``rooty``) and height (m, joint ``rootz``, 0 at
 # the start pose) that the shipped expert visits: [min, max] over its 64 evaluation
-# episodes, widened by a margin. ``risk`` is the larger of the two normalised distances
+# episodes (pitch -0.47..0.77, height -0.25..0.28, checkpoint/expert.json), widened by
+# 25% of the range on each side. ``risk`` is the larger of the two normalised distances
 # from the middle of the ranges, 1.0 on their edges.
-RISK_PITCH_RANGE = (-1.0, 1.0)
-RISK_HEIGHT_RANGE = (-0.3, 0.3)
+RISK_PITCH_RANGE = (-0.78, 1.08)
+RISK_HEIGHT_RANGE = (-0.38, 0.41)
 
 
 @functools.lru_cache(maxsize=None)
