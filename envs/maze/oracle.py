@@ -22,7 +22,7 @@ from envs.protocol import State
 _KEY_COS = math.cos(math.radians(67.5))
 
 
-def oracle_action(env, s, lookahead: int, turn_gain: float = 1.0) -> jax.Array:
+def oracle_action(env, s, lookahead: int) -> jax.Array:
     """Oracle action [5] for the Maze state ``s`` (a ``MazeState``)."""
     nav, p = env.nav, env.params
     way = nav.descend(s.goal_id, nav.cell_of(s.pos), lookahead)
@@ -35,18 +35,18 @@ def oracle_action(env, s, lookahead: int, turn_gain: float = 1.0) -> jax.Array:
     vec = target - s.pos
     bearing = jnp.arctan2(vec[1], vec[0]) - s.facing
     bearing = (bearing + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
-    turn = jnp.clip(turn_gain * bearing / p.turn_rate, -1.0, 1.0)
+    turn = jnp.clip(bearing / p.turn_rate, -1.0, 1.0)
     rest = bearing - turn * p.turn_rate  # bearing once this step's turn is done
     c, sn = jnp.cos(rest), jnp.sin(rest)
     keys = jnp.stack([c > _KEY_COS, c < -_KEY_COS, sn > _KEY_COS, sn < -_KEY_COS]).astype(jnp.float32)
     return jnp.concatenate([keys, turn[None]]).astype(jnp.float32)
 
 
-def make_expert(env, lookahead: int = 3, turn_gain: float = 1.0):
+def make_expert(env, lookahead: int = 3):
     """The oracle as ``expert(state, key) -> action [5]`` (deterministic; key unused)."""
 
     def expert(state: State, key: jax.Array) -> jax.Array:
         del key
-        return oracle_action(env, state.pipeline_state, lookahead, turn_gain)
+        return oracle_action(env, state.pipeline_state, lookahead)
 
     return expert
