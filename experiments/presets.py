@@ -103,11 +103,11 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         _table4(0.8, 2.0, 2.5, 0.5, 3.0, 3, 2.0, 32, 0, 2, 5),
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
-                         initial_steps=200, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
+                         initial_steps=200, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=200, rnd_updates=200, n_eval_episodes=8),
             "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=16,
-                          initial_steps=300, bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
+                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
-                          initial_steps=300, bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
+                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
         },
     ),
     "halfcheetah": EnvSpec(

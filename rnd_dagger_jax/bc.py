@@ -48,22 +48,46 @@ def train_step(net, space, params, opt_state, obs_n: jax.Array, actions: jax.Arr
     return optax.apply_updates(params, updates), opt_state, loss
 
 
+def hindsight_goals(key, buf: buffer_lib.Buffer, idx: jax.Array, order, position, end,
+                    goal_slice, achieved_slice, prob) -> jax.Array:
+    """GCBC's hindsight relabelling (Ding et al. 2019): with probability ``prob`` the goal
+    part of ``obs[idx]`` is replaced by the position reached at a uniformly drawn later frame
+    of the same episode (or the same frame). Returns the observations ``[..., d]``."""
+    k_pick, k_use = jax.random.split(key)
+    p = position[idx]
+    later = jax.random.randint(k_pick, idx.shape, p, end[p] + 1)
+    achieved = buf.obs[order[later]][..., achieved_slice[0]:achieved_slice[1]]
+    obs = buf.obs[idx]
+    use = jax.random.bernoulli(k_use, prob, idx.shape)[..., None]
+    goal = jnp.where(use, achieved, obs[..., goal_slice[0]:goal_slice[1]])
+    return obs.at[..., goal_slice[0]:goal_slice[1]].set(goal)
+
+
 def train(
     net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
-    key: jax.Array, n_updates: int, batch_size: int,
+    key: jax.Array, n_updates: int, batch_size: int, relabel=None,
 ) -> tuple[TrainState, jax.Array]:
     """``n_updates`` steps of every member on minibatches of the valid rows.
 
-    Returns the new state and the members' loss ``[N]`` averaged over the last 10% of steps.
+    ``relabel = (goal_slice, achieved_slice, prob)`` turns on hindsight goal relabelling
+    (slices as ``(start, stop)`` pairs). Returns the new state and the members' loss ``[N]``
+    averaged over the last 10% of steps.
     """
     n = jax.tree.leaves(state.params)[0].shape[0]
+    if relabel is not None:
+        order, position, end = buffer_lib.episode_order(buf)
 
     def update(carry, k):
         params, opt_state = carry
+        k_idx, k_rel = jax.random.split(k)
         idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size))(
-            jax.random.split(k, n)
+            jax.random.split(k_idx, n)
         )  # [N, batch]
-        obs_n = normalize.normalize(stats, buf.obs[idx])
+        if relabel is None:
+            obs = buf.obs[idx]
+        else:
+            obs = hindsight_goals(k_rel, buf, idx, order, position, end, *relabel)
+        obs_n = normalize.normalize(stats, obs)
         params, opt_state, loss = jax.vmap(
             lambda p, o, x, a: train_step(net, space, p, o, x, a)
         )(params, opt_state, obs_n, buf.action[idx])

@@ -16,6 +16,8 @@ class Buffer:
     obs: jax.Array  # [C, obs_dim]   raw observations
     action: jax.Array  # [C, action_dim] expert labels
     rnd_input: jax.Array  # [C, (H+1)*obs_dim] stacked history, [C, 0] when H == 0
+    episode: jax.Array  # [C] int32 id of the episode the row comes from (hindsight goals)
+    t: jax.Array  # [C] int32 frame of the row within its episode
     count: jax.Array  # [] int32, rows [0, count) are valid
 
     @property
@@ -28,6 +30,8 @@ def init(capacity: int, obs_dim: int, action_dim: int, rnd_dim: int) -> Buffer:
         obs=jnp.zeros((capacity, obs_dim), jnp.float32),
         action=jnp.zeros((capacity, action_dim), jnp.float32),
         rnd_input=jnp.zeros((capacity, rnd_dim), jnp.float32),
+        episode=jnp.zeros((capacity,), jnp.int32),
+        t=jnp.zeros((capacity,), jnp.int32),
         count=jnp.zeros((), jnp.int32),
     )
 
@@ -47,6 +51,8 @@ def add(
     rnd_input: jax.Array,
     mask: jax.Array,
     limit: jax.Array,
+    episode: jax.Array | None = None,
+    t: jax.Array | None = None,
 ) -> tuple[Buffer, jax.Array, jax.Array]:
     """Append the rows of ``[M, ...]`` where ``mask [M]``, in order, at most ``limit`` of them.
 
@@ -59,7 +65,10 @@ def add(
     accept = keep & (rank < limit) & (buf.count + rank < buf.capacity)
     idx = jnp.where(accept, buf.count + rank, buf.capacity)
     n_added = jnp.sum(accept.astype(jnp.int32))
+    zeros = jnp.zeros(mask.shape, jnp.int32)
     buf = buf.replace(
+        episode=buf.episode.at[idx].set(zeros if episode is None else episode, mode="drop"),
+        t=buf.t.at[idx].set(zeros if t is None else t, mode="drop"),
         obs=buf.obs.at[idx].set(obs, mode="drop"),
         action=buf.action.at[idx].set(action, mode="drop"),
         rnd_input=buf.rnd_input.at[idx].set(rnd_input, mode="drop"),
@@ -76,3 +85,17 @@ def valid(buf: Buffer) -> jax.Array:
 def sample_indices(key: jax.Array, buf: Buffer, batch: int) -> jax.Array:
     """``[batch]`` uniform indices into the valid rows."""
     return jax.random.randint(key, (batch,), 0, jnp.maximum(buf.count, 1))
+
+
+def episode_order(buf: Buffer):
+    """For hindsight goals: ``(order, position, end)`` where ``order [C]`` sorts the valid rows
+    by (episode, frame) (unused rows last), ``position [C]`` is each row's place in that order
+    and ``end [C]`` the last place of the row's episode in it. A row's later frames of the
+    same episode are the rows ``order[position[i] + 1 : end[position[i]] + 1]``."""
+    big = jnp.iinfo(jnp.int32).max
+    ep = jnp.where(valid(buf), buf.episode, big)
+    order = jnp.lexsort((buf.t, ep))
+    sorted_ep = ep[order]
+    end = jnp.searchsorted(sorted_ep, sorted_ep, side="right") - 1
+    position = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
+    return order, position, end

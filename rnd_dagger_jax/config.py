@@ -58,6 +58,11 @@ class SessionConfig:
     eval_steps: int = 200  # longest evaluation episode (steps)
     task_metric: str = "success"  # "success" rate or undiscounted "return"
     obs_size: Optional[int] = None  # None: taken from the env; else checked against it
+    # Goal-conditioned BC (GCBC): where the goal sits in the observation and where the
+    # achieved position (same units) sits, as (start, stop); set both to allow hindsight
+    # relabelling, whose probability is HyperParams.hindsight_prob (0: plain GCBC).
+    goal_slice: Optional[Tuple[int, int]] = None
+    achieved_slice: Optional[Tuple[int, int]] = None
 
     @property
     def n_members(self) -> int:
@@ -101,6 +106,7 @@ class HyperParams:
     bc_lr: jax.Array = 1e-3
     rnd_lr: jax.Array = 1e-3
     method: jax.Array = -1  # index into METHODS, read only by SessionConfig.method = ANY
+    hindsight_prob: jax.Array = 0.0  # GCBC: probability of a hindsight goal per BC sample
 
     @staticmethod
     def create(**kw) -> "HyperParams":
@@ -159,6 +165,21 @@ def validate_config(cfg: SessionConfig) -> None:
             f"SessionConfig.task_metric = {cfg.task_metric!r} is invalid; allowed: "
             + ", ".join(TASK_METRICS)
         )
+    slices = (cfg.goal_slice, cfg.achieved_slice)
+    if (slices[0] is None) != (slices[1] is None):
+        raise ValueError(
+            "SessionConfig.goal_slice and achieved_slice must be given together; got "
+            f"goal_slice = {cfg.goal_slice!r}, achieved_slice = {cfg.achieved_slice!r}")
+    if slices[0] is not None:
+        for name, sl in (("goal_slice", slices[0]), ("achieved_slice", slices[1])):
+            if (not isinstance(sl, tuple) or len(sl) != 2 or not all(isinstance(i, int) for i in sl)
+                    or not 0 <= sl[0] < sl[1]):
+                raise ValueError(f"SessionConfig.{name} = {sl!r} is invalid; allowed: (start, stop) "
+                                 "ints with 0 <= start < stop")
+        if slices[0][1] - slices[0][0] != slices[1][1] - slices[1][0]:
+            raise ValueError(
+                f"SessionConfig.goal_slice = {slices[0]!r} and achieved_slice = {slices[1]!r} "
+                "must have the same length")
     if cfg.initial_envs is not None:
         _positive_int(cfg, "initial_envs")
     if cfg.max_steps_per_iteration is not None:
@@ -173,7 +194,7 @@ def validate_config(cfg: SessionConfig) -> None:
 
 
 _FACTORS = (
-    "lambda_factor", "lazy_beta_h_factor", "ensemble_chi_factor", "ensemble_tau_factor",
+    "hindsight_prob", "lambda_factor", "lazy_beta_h_factor", "ensemble_chi_factor", "ensemble_tau_factor",
     "hg_risk_threshold", "bc_lr", "rnd_lr",
 )
 
@@ -204,6 +225,9 @@ def validate_hyperparams(hp: HyperParams, any_method: bool = False) -> None:
             f"HyperParams.lazy_divider = {v.tolist()!r} is invalid; allowed: finite values "
             ">= 1 (beta_R = beta_H / divider must not exceed beta_H)"
         )
+    v = values("hindsight_prob")
+    if v is not None and np.any(v > 1):
+        raise ValueError(f"HyperParams.hindsight_prob = {v.tolist()!r} is invalid; allowed: 0 <= p <= 1")
     v = values("beta0")
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0) or np.any(v > 1)):
         raise ValueError(f"HyperParams.beta0 = {v.tolist()!r} is invalid; allowed: 0 <= beta0 <= 1")

@@ -41,6 +41,8 @@ class RolloutCarry:
     env_state: Any  # [B] env states
     gate: gates.GateState  # [B]
     history: jax.Array  # [B, H+1, obs_dim] the RND window, newest last
+    episode: jax.Array  # [B] int32 id of each env's current episode (unique within a seed)
+    t: jax.Array  # [B] int32 frame within the current episode
     key: jax.Array
 
 
@@ -72,6 +74,8 @@ class Frame(NamedTuple):
     pos: jax.Array  # [B, 2] for pictures
     expert: jax.Array  # bool: the expert drove
     done: jax.Array  # bool: the episode ended on this frame
+    episode: jax.Array  # int32 episode id of the frame
+    t: jax.Array  # int32 frame within the episode
 
 
 def select(pred: jax.Array, on_true, on_false):
@@ -106,7 +110,8 @@ class Rollout:
     def step_batch(self, state, action):
         return jax.vmap(self.env.step)(state, action)
 
-    def init_carry(self, key: jax.Array, n_envs: int | None = None) -> RolloutCarry:
+    def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode: int = 0) -> RolloutCarry:
+        """``first_episode`` offsets the episode ids (ids grow by ``n_envs`` per episode)."""
         n_envs = self.cfg.n_envs if n_envs is None else n_envs
         k_env, key = jax.random.split(key)
         state = self.reset_batch(k_env, n_envs)
@@ -114,6 +119,8 @@ class Rollout:
             env_state=state,
             gate=gates.init_gate((n_envs,)),
             history=rnd.history_init(state.obs, self.cfg.history_length),
+            episode=first_episode + jnp.arange(n_envs, dtype=jnp.int32),
+            t=jnp.zeros((n_envs,), jnp.int32),
             key=key,
         )
 
@@ -163,7 +170,7 @@ class Rollout:
         finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,
                       jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
-                      expert, done)
+                      expert, done, carry.episode, carry.t)
         n_expert = jnp.sum(expert.astype(jnp.int32))
         inc = Counters(
             context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),
@@ -174,7 +181,9 @@ class Rollout:
             episodes=jnp.sum(done.astype(jnp.int32)),
             rejected_nonfinite=jnp.sum((labelled & ~finite).astype(jnp.int32)),
         )
-        return RolloutCarry(next_state, gate, history, key), frame, inc
+        episode = jnp.where(done, carry.episode + n, carry.episode)
+        t = jnp.where(done, 0, carry.t + 1).astype(jnp.int32)
+        return RolloutCarry(next_state, gate, history, episode, t, key), frame, inc
 
     # --- collection -----------------------------------------------------------------------
     def collect(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
@@ -212,7 +221,8 @@ class Rollout:
             flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])  # [chunk*B, ...]
             buf, _, _ = buffer_lib.add(
                 buf, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
-                flat(frames.label), quota - (buf.count - start_count))
+                flat(frames.label), quota - (buf.count - start_count),
+                flat(frames.episode), flat(frames.t))
             return carry, buf, counters, added, steps
 
         zero = jnp.zeros((), jnp.int32)

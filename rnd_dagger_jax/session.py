@@ -100,6 +100,10 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
         )
     if cfg.method == "hg_dagger" and "risk" not in state.info:
         raise ValueError("method 'hg_dagger' needs the env to provide state.info['risk']")
+    if cfg.goal_slice is not None and max(cfg.goal_slice[1], cfg.achieved_slice[1]) > obs_dim:
+        raise ValueError(
+            f"SessionConfig.goal_slice = {cfg.goal_slice!r} / achieved_slice = {cfg.achieved_slice!r} "
+            f"reach past the observation size {obs_dim}")
     if cfg.task_metric == "success" and "success" not in state.info:
         raise ValueError(
             "SessionConfig.task_metric = 'success' needs state.info['success'] from the env; "
@@ -143,8 +147,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         policy = s.policy
         if cfg.bc_from_scratch:
             policy = bc.init_members(policy_net, k_init, obs_dim, cfg.n_members, hp.bc_lr)
+        relabel = None
+        if cfg.goal_slice is not None:
+            relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
         policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
-                                   cfg.bc_updates, cfg.bc_batch_size)
+                                   cfg.bc_updates, cfg.bc_batch_size, relabel)
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
         if trains_rnd:
             rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
@@ -174,7 +181,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             stats=normalize.identity_stats(obs_dim),
             thresholds=thresholds.Thresholds(zero, zero, zero, zero, zero),
             buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
-            carry=ro.init_carry(k_carry),
+            carry=ro.init_carry(k_carry, first_episode=1 << 24),  # D0's episodes come first
             counters=Counters.zeros(),
         )
         # The initial dataset: the expert drives its own envs (whole episodes from reset);

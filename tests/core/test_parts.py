@@ -119,3 +119,24 @@ def test_history_window():
     h = rnd.history_push(h, jnp.array([[5.0], [6.0]]), jnp.array([False, True]))
     assert h[:, :, 0].tolist() == [[1, 1, 5], [6, 6, 6]]
     assert rnd.history_flat(h).shape == (2, 3)
+
+
+def test_hindsight_goals_come_from_later_frames_of_the_same_episode():
+    # two episodes interleaved in the buffer; obs = [achieved x, goal x]
+    buf = buffer_lib.init(8, 2, 1, 0)
+    ep = jnp.array([7, 3, 7, 3, 7, 3])
+    t = jnp.array([0, 0, 1, 1, 2, 2])
+    x = jnp.array([10.0, 20.0, 11.0, 21.0, 12.0, 22.0])
+    obs = jnp.stack([x, jnp.full(6, -1.0)], axis=1)
+    buf, _, _ = buffer_lib.add(buf, obs, jnp.zeros((6, 1)), jnp.zeros((6, 0)), jnp.ones(6, bool),
+                               jnp.int32(6), ep, t)
+    order, position, end = buffer_lib.episode_order(buf)
+    idx = jnp.tile(jnp.arange(6), 200)
+    out = bc.hindsight_goals(jax.random.key(0), buf, idx, order, position, end, (1, 2), (0, 1), 1.0)
+    goal, own = np.asarray(out[:, 1]), np.asarray(x[idx])
+    same_episode = np.floor(goal / 10) == np.floor(own / 10)
+    assert same_episode.all() and (goal >= own).all()
+    assert set(np.unique(goal[np.asarray(idx) == 0])) == {10.0, 11.0, 12.0}  # any later frame
+    assert set(np.unique(goal[np.asarray(idx) == 4])) == {12.0}  # the last frame: itself
+    out0 = bc.hindsight_goals(jax.random.key(0), buf, idx, order, position, end, (1, 2), (0, 1), 0.0)
+    assert (np.asarray(out0[:, 1]) == -1.0).all()

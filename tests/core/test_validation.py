@@ -104,3 +104,15 @@ def test_any_method_needs_a_method_index():
         "0..5 of bc, dagger, lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
     with pytest.raises(ValueError, match="HyperParams.method = 'rnd' is not a known method"):
         HyperParams.create(method="rnd")
+
+
+def test_goal_slices_are_checked():
+    assert error_of(cfg(goal_slice=(0, 2))) == (
+        "SessionConfig.goal_slice and achieved_slice must be given together; got goal_slice = "
+        "(0, 2), achieved_slice = None")
+    assert error_of(cfg(goal_slice=(2, 4), achieved_slice=(0, 1))) == (
+        "SessionConfig.goal_slice = (2, 4) and achieved_slice = (0, 1) must have the same length")
+    assert error_of(cfg(goal_slice=(2, 6), achieved_slice=(0, 4))) == (
+        "SessionConfig.goal_slice = (2, 6) / achieved_slice = (0, 4) reach past the observation size 4")
+    assert error_of(hp=HyperParams.create(hindsight_prob=1.5)) == (
+        "HyperParams.hindsight_prob = 1.5 is invalid; allowed: 0 <= p <= 1")
