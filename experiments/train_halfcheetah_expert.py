@@ -4,13 +4,16 @@
     python -m experiments.train_halfcheetah_expert --smoke      # a few updates, any machine
 
 Seeds and hyperparameters are in this file. The run trains ``len(SEEDS)`` seeds side by
-side (``vmap`` of one jitted ``train``), keeps the seed with the best return over its
-last updates, writes ``expert.msgpack`` and ``expert.json`` into ``--out-dir`` (default:
+side (``vmap`` of jitted chunks of updates), keeps the seed with the best mean return
+over its last episodes, writes ``expert.msgpack`` and ``expert.json`` into ``--out-dir`` (default:
 ``envs/halfcheetah/checkpoint/``), then reloads that checkpoint with the loader of
 ``envs.halfcheetah`` and evaluates it: ``EVAL_EPISODES`` deterministic 1000-step
 episodes; the numbers go into ``expert.json``. Last, a throwaway behaviour-cloning check
 of headroom: an MLP 2x256 fitted (MSE on tanh outputs) to a few of those expert
 episodes, evaluated on fresh episodes (``bc_headroom.json``).
+
+The shipped checkpoint came from ``--time-budget 270`` on one H100 (260 of the 300
+updates, 85.2M env steps per seed); see ``envs/halfcheetah/checkpoint/expert.json``.
 """
 
 from __future__ import annotations
