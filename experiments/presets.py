@@ -91,9 +91,10 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
                          initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=4,
+            # D0: 10 oracle laps (a lap is ~380 decisions); BC from it: ~0.66 (envs/racecar)
+            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=10,
                           initial_steps=400, bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
-            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=4,
+            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=10,
                           initial_steps=400, bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
         },
     ),
@@ -116,9 +117,10 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
-            "quick": dict(n_envs=8, samples_per_iteration=1000, n_iterations=3, initial_envs=4,
+            # D0: one expert episode (BC from 3 or more already matches the expert)
+            "quick": dict(n_envs=8, samples_per_iteration=1000, n_iterations=3, initial_envs=1,
                           initial_steps=1000, bc_updates=1500, rnd_updates=1500, n_eval_episodes=8),
-            "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=4,
+            "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
                           initial_steps=1000, bc_updates=4000, rnd_updates=4000, n_eval_episodes=32),
         },
     ),
