@@ -6,7 +6,7 @@
    (64x64) and the paper-size (256x256) policy.
 2. The gated collection rollout (policy, expert, RND measure, gate, history window, auto-reset,
    buffer writes) against a plain policy rollout of the same number of frames (policy and
-   auto-reset only).
+   auto-reset only), with a 256x256 policy (``experiments.bench_gated_rollout``).
 
     python -m experiments.bench_core [--seeds 8] [--out results/bench_core.json]
 """
@@ -23,22 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.toy import PointReach, make_expert
-from rnd_dagger_jax import bc, normalize, spaces
+from experiments.bench_gated_rollout import best_time as timed, measure
+from rnd_dagger_jax import spaces
 from rnd_dagger_jax.config import HyperParams, SessionConfig
-from rnd_dagger_jax.rollout import Counters, select
 from rnd_dagger_jax.session import make_session, seed_keys
-
-
-def timed(fn, *args, repeats=3):
-    """Best wall time of ``repeats`` calls (after one warm-up call, which compiles)."""
-    out = fn(*args)
-    jax.block_until_ready(out)
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def bench_seeds(n_seeds: int, policy_hidden) -> dict:
@@ -77,47 +65,6 @@ def bench_seeds(n_seeds: int, policy_hidden) -> dict:
             "first_call_single_s": compile_single, "first_call_vmapped_s": compile_vmapped}
 
 
-def bench_rollout(n_envs: int, frames: int) -> dict:
-    env = PointReach("box")
-    cfg = SessionConfig(method="rnd_dagger", action_space=spaces.Box(2), n_envs=n_envs,
-                        samples_per_iteration=n_envs * frames, n_iterations=1, initial_steps=20,
-                        max_steps_per_iteration=frames, bc_updates=10, rnd_updates=10,
-                        history_length=2, chunk_steps=16)
-    # lambda = +inf-like factor: the learner drives every frame, as in the plain rollout
-    hp = HyperParams.create(lambda_factor=1e9, min_expert_time=5)
-    session = make_session(env, make_expert(env), cfg, hp)
-    state, _ = jax.jit(session.init)(hp, jax.random.key(0))
-    ro = session.rollout
-    from rnd_dagger_jax.rollout import Learner
-
-    lrn = Learner(state.policy.params, state.rnd, state.stats, state.thresholds)
-
-    @jax.jit
-    def gated(carry, buf):
-        return ro.collect("rnd_dagger", hp, lrn, 1.0, carry, buf, Counters.zeros(),
-                          cfg.samples_per_iteration, frames)
-
-    @jax.jit
-    def plain(carry):
-        def chunk(c, _):
-            k_reset, key = jax.random.split(c.key)
-            pool = ro.reset_batch(k_reset, n_envs)
-            def frame(es, _):
-                a = bc.act(ro.policy_net, ro.space, lrn.policy_params, normalize.normalize(lrn.stats, es.obs))
-                nxt = ro.step_batch(es, a)
-                return select(nxt.done > 0.5, pool, nxt), nxt.reward
-            es, r = jax.lax.scan(frame, c.env_state, None, length=cfg.chunk_steps)
-            return c.replace(env_state=es, key=key), r
-        return jax.lax.scan(chunk, carry, None, length=frames // cfg.chunk_steps)
-
-    t_gated = timed(gated, state.carry, state.buffer)
-    t_plain = timed(plain, state.carry)
-    return {"n_envs": n_envs, "frames": frames, "gated_s": t_gated, "plain_s": t_plain,
-            "gated_over_plain": t_gated / t_plain,
-            "gated_env_steps_per_s": n_envs * frames / t_gated,
-            "plain_env_steps_per_s": n_envs * frames / t_plain}
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seeds", type=int, default=8)
@@ -136,11 +83,11 @@ def main() -> None:
               f"-> vmapped / one seed = {r['vmapped_over_one_seed']:.2f}x, sequential / vmapped = "
               f"{r['sequential_over_vmapped']:.2f}x (first calls, compile included: single "
               f"{r['first_call_single_s']:.1f} s, vmapped {r['first_call_vmapped_s']:.1f} s)")
-    rollouts = [bench_rollout(b, 512) for b in (16, 256)]
+    rollouts = [measure("pointreach", b, 512, policy_hidden=(256, 256)) for b in (16, 256)]
     for r in rollouts:
-        print(f"rollout B={r['n_envs']} x {r['frames']} frames: gated {r['gated_s']*1e3:.1f} ms, "
-              f"plain {r['plain_s']*1e3:.1f} ms -> gated / plain = {r['gated_over_plain']:.2f}x "
-              f"({r['gated_env_steps_per_s']:.3g} vs {r['plain_env_steps_per_s']:.3g} env steps/s)")
+        print(f"rollout B={r['n_envs']} x {r['frames']} frames: gated / plain policy time = "
+              f"{r['gated_over_plain_time']:.2f}x ({r['gated_steps_per_s']:.3g} vs "
+              f"{r['plain_steps_per_s']:.3g} env steps/s; raw env.step {r['raw_steps_per_s']:.3g})")
     result = {**info, "session": seeds, "rollout": rollouts}
     if args.out:
         import pathlib

@@ -38,9 +38,12 @@ def best_time(fn, *args, repeats: int = 3) -> float:
     return best
 
 
-def measure(env_name: str, n_envs: int, frames: int, repeats: int = 3, env_expert=None) -> dict:
+def measure(env_name: str, n_envs: int, frames: int, repeats: int = 3, env_expert=None,
+            policy_hidden=None) -> dict:
     spec = presets.ENV_SPECS[env_name]
     static, dynamic = presets.method_settings(env_name, "rnd_dagger", "tiny")
+    if policy_hidden is not None:
+        static["policy_hidden"] = tuple(policy_hidden)
     chunk = 16
     frames = max(chunk, frames // chunk * chunk)
     static.update(n_envs=n_envs, samples_per_iteration=n_envs * frames, n_iterations=1,
