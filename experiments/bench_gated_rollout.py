@@ -100,6 +100,7 @@ def main() -> None:
     ap.add_argument("--batches", default="16,256")
     ap.add_argument("--frames", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--policy-hidden", default=None, help="policy widths, e.g. 256,256 (default: the preset's)")
     ap.add_argument("--json", default=None, help="write the rows here")
     args = ap.parse_args()
     dev = jax.devices()[0]
@@ -109,7 +110,8 @@ def main() -> None:
     rows = []
     built = presets.ENV_SPECS[args.env].build()
     for b in [int(x) for x in args.batches.split(",")]:
-        r = measure(args.env, b, args.frames, args.repeats, built)
+        hidden = None if args.policy_hidden is None else [int(w) for w in args.policy_hidden.split(",")]
+        r = measure(args.env, b, args.frames, args.repeats, built, policy_hidden=hidden)
         rows.append(r)
         print(f"| {r['env']} | {b} | {r['frames']} | {r['raw_steps_per_s']:.3g} | {r['plain_steps_per_s']:.3g} | "
               f"{r['gated_steps_per_s']:.3g} | {r['gated_over_raw_time']:.2f} | {r['gated_over_plain_time']:.2f} |",
