@@ -19,8 +19,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 from envs.toy import PointReach, make_expert
 from experiments.bench_gated_rollout import best_time as timed, measure

@@ -17,7 +17,6 @@ import dataclasses
 import json
 import os
 import pathlib
-import platform
 import sys
 import time
 from typing import Optional
@@ -162,7 +161,6 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
     'any'): vmap over methods of vmap over seeds, checkpointed after every iteration."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from experiments import checkpoint, presets
     from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from envs.toy import PointReach, make_expert
-from rnd_dagger_jax import buffer as buffer_lib
 from rnd_dagger_jax import normalize, rnd, spaces
 from rnd_dagger_jax.config import METHODS, HyperParams, SessionConfig
 from rnd_dagger_jax.session import make_session, metrics_to_numpy, run_seeds, seed_keys
