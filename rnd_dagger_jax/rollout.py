@@ -243,7 +243,7 @@ class Rollout:
             return jax.lax.scan(frame_fn, carry, None, length=self.cfg.chunk_steps)
 
         _, frames = jax.lax.scan(body, carry, None, length=n_chunks)
-        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), frames)
+        return jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), frames)
 
     # --- evaluation -----------------------------------------------------------------------
     def evaluate(self, act_fn: Callable, key: jax.Array) -> jax.Array:

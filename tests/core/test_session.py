@@ -219,3 +219,17 @@ def test_no_host_round_trip_inside_an_iteration():
         state, m = step(HP, state)
         state, m = step(HP, state)
     assert np.asarray(m.dataset_size).tolist() == [B * STEPS0 + 2 * T] * 2
+
+
+def test_trace_replays_the_next_collection_round_without_history():
+    """``trace`` (for pictures) works with H = 0 (an empty RND window) and its frames are the
+    ones the next collection round sees: same expert-driven frames until T is reached."""
+    session = make_session(ENV, EXPERT, config("rnd_dagger", history_length=0, n_iterations=1), HP)
+    state, _ = jax.jit(session.init)(HP, jax.random.key(0))
+    frames = jax.jit(session.trace, static_argnums=2)(HP, state, 4)
+    assert frames.pos.shape == (4 * 8, B, 2) and frames.rnd_input.shape == (4 * 8, B, 0)
+    _, m = jax.jit(session.iterate)(HP, state)
+    labelled = np.cumsum(np.asarray(frames.expert).sum(axis=1))
+    steps = int(np.searchsorted(labelled, T)) + 1  # frames until T labels
+    assert steps <= 32 and int(m.collection_steps) == steps
+    assert int(m.expert_frames) == int(labelled[steps - 1])
