@@ -178,7 +178,7 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
     keys = seed_keys(0, args.seeds)
     configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}) for m in methods}
     folder = args.out / env_name
-    ckpt = checkpoint.SessionCheckpointer(folder / "checkpoint",
+    ckpt = checkpoint.SessionCheckpointer(folder / ("checkpoint_" + "+".join(methods)),
                                           {**run, "env": env_name, "session_methods": methods, "configs": configs})
     over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
     init = jax.jit(jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None)))
@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     import jax
     from tqdm import tqdm
 
-    from experiments import checkpoint, report
+    from experiments import checkpoint, presets, report
 
     cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
     jax.config.update("jax_compilation_cache_dir", cache)
@@ -276,8 +276,8 @@ def main(argv=None) -> int:
             if "expert" in args.methods:
                 results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
             learners = [m for m in args.methods if m != "expert"]
-            if learners:
-                for method, res in run_env(env_name, learners, args, run, bar_factory).items():
+            for group in presets.method_groups(learners):
+                for method, res in run_env(env_name, group, args, run, bar_factory).items():
                     results[(env_name, method)] = res
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -92,10 +92,12 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
                          initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
             # D0: 10 oracle laps (a lap is ~380 decisions); BC from it: ~0.66 (envs/racecar)
-            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=10,
-                          initial_steps=400, bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
+            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=4, initial_envs=10,
+                          initial_steps=400, max_steps_per_iteration=640, policy_hidden=(128, 128),
+                          bc_updates=500, rnd_updates=500, n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=10,
-                          initial_steps=400, bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
+                          initial_steps=400, max_steps_per_iteration=640, bc_updates=4000,
+                          rnd_updates=4000, n_eval_episodes=256),
         },
     ),
     "maze": EnvSpec(
@@ -105,10 +107,14 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
                          initial_steps=200, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            "quick": dict(n_envs=32, samples_per_iteration=1000, n_iterations=4, initial_envs=16,
-                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=1500, rnd_updates=1500, n_eval_episodes=64),
+            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=4, initial_envs=16,
+                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
+                          max_steps_per_iteration=640, policy_hidden=(128, 128),
+                          bc_updates=500, rnd_updates=500, n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
-                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=4000, rnd_updates=4000, n_eval_episodes=256),
+                          initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
+                          max_steps_per_iteration=640, bc_updates=4000, rnd_updates=4000,
+                          n_eval_episodes=256),
         },
     ),
     "halfcheetah": EnvSpec(
@@ -118,10 +124,12 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert)
-            "quick": dict(n_envs=8, samples_per_iteration=1000, n_iterations=3, initial_envs=1,
-                          initial_steps=1000, bc_updates=1500, rnd_updates=1500, n_eval_episodes=8),
+            "quick": dict(n_envs=8, samples_per_iteration=500, n_iterations=3, initial_envs=1,
+                          initial_steps=1000, max_steps_per_iteration=640, policy_hidden=(128, 128),
+                          bc_updates=500, rnd_updates=500, n_eval_episodes=4),
             "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
-                          initial_steps=1000, bc_updates=4000, rnd_updates=4000, n_eval_episodes=32),
+                          initial_steps=1000, max_steps_per_iteration=1250, bc_updates=4000,
+                          rnd_updates=4000, n_eval_episodes=32),
         },
     ),
     "pointreach": EnvSpec(
@@ -136,6 +144,13 @@ ENV_SPECS: Dict[str, EnvSpec] = {
 }
 
 STATIC_KEYS = {"ensemble_size", "rnd_hidden", "rnd_layers", "history_length"}
+
+
+def method_groups(methods):
+    """Learning methods grouped into compiled programs: Ensemble-DAgger trains N policies, so
+    it gets a program of its own and the single-policy methods share one with N = 1."""
+    single = [m for m in methods if m != "ensemble_dagger"]
+    return [g for g in (single, [m for m in methods if m == "ensemble_dagger"]) if g]
 
 
 def method_settings(env: str, method: str, preset: str):
@@ -177,7 +192,7 @@ def env_settings(env: str, methods, preset: str):
     """For one compiled session of several methods: the env's static config (the static
     knobs of every method merged: they only matter to the method that reads them) and each
     method's HyperParams kwargs."""
-    static, dynamic = {}, {}
+    static, dynamic = {"ensemble_size": 1}, {}
     for m in methods:
         st, dy = method_settings(env, m, preset)
         static.update(st)

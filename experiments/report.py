@@ -135,12 +135,16 @@ def plot_interventions(run_dir: pathlib.Path, results, out: pathlib.Path) -> lis
         d = np.load(trace)
         env_obj = None
         path = out / f"{env}_{method}_interventions.png"
-        n_switch = int(np.sum(d["expert"][1:] & ~d["expert"][:-1]) + np.sum(d["expert"][0]))
         spec.render(d["pos"], d["expert"].astype(bool), d["done"].astype(bool), str(path),
-                    title=f"{env}: {presets.METHOD_NAMES[method]} (seed 0, first collection round, "
-                          f"{n_switch} take-overs)", env=env_obj)
+                    title=f"{env}: {presets.METHOD_NAMES[method]} (seed 0, collection round "
+                          f"{run_dir_picture_iteration(run_dir)})", env=env_obj)
         paths.append(path)
     return paths
+
+
+def run_dir_picture_iteration(run_dir: pathlib.Path) -> int:
+    import json
+    return json.loads((pathlib.Path(run_dir) / "run.json").read_text()).get("picture_iteration", 1)
 
 
 def write_all(run_dir: pathlib.Path, results, preset: str) -> None:

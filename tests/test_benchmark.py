@@ -91,12 +91,12 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
                         "--preset", "tiny", "--out", str(out)])
     monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", real_save)
     # another version of the run: the checkpoint's fingerprint differs
-    ck = checkpoint.SessionCheckpointer(out / "pointreach" / "checkpoint",
+    ck = checkpoint.SessionCheckpointer(out / "pointreach" / "checkpoint_rnd_dagger",
                                         {"seeds": 3})
     with pytest.raises(checkpoint.CheckpointError, match="belongs to another run"):
         ck.restore(None)
     # a corrupt one
-    for f in (out / "pointreach" / "checkpoint").rglob("*"):
+    for f in (out / "pointreach" / "checkpoint_rnd_dagger").rglob("*"):
         if f.is_file() and "meta" in str(f):
             f.write_bytes(b"\x00garbage")
     code = benchmark.main(["--envs", "pointreach", "--methods", "rnd_dagger", "--seeds", "2",
