@@ -185,11 +185,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             counters=Counters.zeros(),
         )
         # The initial dataset: the expert drives its own envs (whole episodes from reset);
-        # its cost is not part of the session's counts.
+        # its cost is not part of the session's counts, but rows it refused (NaN) are.
         d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
-        _, buf, _, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
-                                      s.counters, cfg.initial_size, cfg.initial_steps)
-        s = s.replace(buffer=buf)
+        _, buf, d0, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
+                                       s.counters, cfg.initial_size, cfg.initial_steps)
+        s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
         s, bc_loss, rnd_loss = learn(hp, s, k_learn)
         perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)

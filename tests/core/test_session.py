@@ -167,7 +167,9 @@ def test_nan_observations_are_reported_not_trained_on():
     state, _ = jax.jit(session.run)(HP, jax.random.key(0))
     n = int(state.buffer.count)
     assert np.isfinite(np.asarray(state.buffer.obs[:n])).all()
-    assert n == B * STEPS0 - int(m.rejected_nonfinite[0]) + T or n <= B * STEPS0 + T
+    # D0 stops at its step cap short of the refused rows; iteration 1 still adds exactly T
+    assert int(m.rejected_nonfinite[0]) > 0
+    assert n == B * STEPS0 - int(m.rejected_nonfinite[0]) + T
 
 
 def test_expert_reference_row():
