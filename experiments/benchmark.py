@@ -105,6 +105,19 @@ def to_lists(m) -> dict:
     return row
 
 
+def versions() -> dict:
+    """Python and the installed versions of the packages a result depends on."""
+    import platform
+    from importlib import metadata
+    out = {"python": platform.python_version()}
+    for name in ("jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "brax", "mujoco", "mujoco-mjx"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def device_name() -> str:
     import jax
     d = jax.devices()[0]
@@ -150,8 +163,8 @@ def run_expert(env_name: str, args, bar_factory) -> dict:
         bar.update(1)
     bar.close()
     out = {"env": env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
-           "config": _config_record(cfg, {}), "jax_version": jax.__version__, "device": device_name(),
-           "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
+           "config": _config_record(cfg, {}), "jax_version": jax.__version__, "versions": versions(),
+           "device": device_name(), "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
     final.write_text(json.dumps(out, indent=1))
     return out
 
@@ -184,10 +197,15 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
     init = jax.jit(jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None)))
     step = jax.jit(jax.vmap(over_seeds(session.iterate, (None, 0)), in_axes=(0, 0)), donate_argnums=(1,))
     t0 = time.perf_counter()
+    # Compile ahead of time, so that compilation is timed on its own (the persistent cache
+    # makes a resumed or repeated run's compile a cache read).
+    state_shape = jax.eval_shape(init, hp, keys)[0]
+    init, step = init.lower(hp, keys).compile(), step.lower(hp, state_shape).compile()
+    compile_s = time.perf_counter() - t0
     bar = bar_factory(f"{env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
     restored = None
     if ckpt.latest() is not None:
-        restored = ckpt.restore(jax.eval_shape(init, hp, keys)[0])
+        restored = ckpt.restore(state_shape)
     if restored is None:
         state, m = init(hp, keys)
         iterations = [to_lists_per_method(m, methods)]
@@ -208,8 +226,9 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
     out = {}
     for j, method in enumerate(methods):
         res = {"env": env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
-               "config": configs[method], "jax_version": jax.__version__, "device": device_name(),
-               "wall_time_s": wall, "wall_time_shared_with": methods,
+               "config": configs[method], "jax_version": jax.__version__, "versions": versions(),
+               "device": device_name(),
+               "wall_time_s": wall, "compile_time_s": compile_s, "wall_time_shared_with": methods,
                "iterations": [it[method] for it in iterations]}
         finals[method].parent.mkdir(parents=True, exist_ok=True)
         finals[method].write_text(json.dumps(res, indent=1))
@@ -284,7 +303,16 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     report.write_all(args.out, results, args.preset)
     total = time.perf_counter() - t0
-    print(f"done: {len(results)} sessions x {args.seeds} seeds in {total:.0f} s; "
+    programs = {(r["env"], tuple(r.get("wall_time_shared_with", [r["method"]]))): r for r in results.values()}
+    compile_s = sum(r.get("compile_time_s", 0.0) for r in programs.values())
+    summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
+               "device": device_name(), "versions": versions(), "wall_time_s": total,
+               "compile_time_s": compile_s, "resumed": bool(args.resume),
+               "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
+                             "compile_time_s": r.get("compile_time_s")} for (e, ms), r in programs.items()]}
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"done: {len(results)} sessions x {args.seeds} seeds in {total:.0f} s "
+          f"(compiling the session programs: {compile_s:.0f} s); "
           f"table {args.out / 'table.md'}, plots {args.out / 'plots'}")
     return 0
 

@@ -72,6 +72,14 @@ def _render(module: str):
 HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
 
 
+# BC and the RND predictor: a long first fit on D0, then each iteration continues from the
+# last fit (warm start) on the aggregated D. RaceCar's BC from 10 oracle laps (2x256, batch
+# 256) reaches 0.39 / 0.66 / 0.80 success after 2k / 4k / 8k steps (4 seeds,
+# CPU): the fits must be long. BENCHMARKS.md has the sizing runs.
+WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates_initial=16000,
+                     bc_updates=4000, rnd_updates_initial=8000, rnd_updates=2000)
+
+
 def _table4(beta, lazy_h, lazy_div, chi, tau, n, lam, hidden, layers, hist, w):
     return {
         "dagger": {"beta0": beta},
@@ -96,8 +104,8 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                           initial_steps=400, max_steps_per_iteration=640, policy_hidden=(128, 128),
                           bc_updates=500, rnd_updates=500, n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=10,
-                          initial_steps=400, max_steps_per_iteration=640, bc_updates=4000,
-                          rnd_updates=4000, n_eval_episodes=256),
+                          initial_steps=400, max_steps_per_iteration=640, **WARM_BC_PAPER,
+                          n_eval_episodes=256),
         },
     ),
     "maze": EnvSpec(
@@ -113,8 +121,7 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                           bc_updates=500, rnd_updates=500, n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
-                          max_steps_per_iteration=640, bc_updates=4000, rnd_updates=4000,
-                          n_eval_episodes=256),
+                          max_steps_per_iteration=640, **WARM_BC_PAPER, n_eval_episodes=256),
         },
     ),
     "halfcheetah": EnvSpec(
@@ -128,8 +135,8 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                           initial_steps=1000, max_steps_per_iteration=640, policy_hidden=(128, 128),
                           bc_updates=500, rnd_updates=500, n_eval_episodes=4),
             "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
-                          initial_steps=1000, max_steps_per_iteration=1250, bc_updates=4000,
-                          rnd_updates=4000, n_eval_episodes=32),
+                          initial_steps=1000, max_steps_per_iteration=1250, **WARM_BC_PAPER,
+                          n_eval_episodes=32),
         },
     ),
     "pointreach": EnvSpec(

@@ -45,7 +45,8 @@ class SessionConfig:
     max_steps_per_iteration: Optional[int] = None  # None: 100 * ceil(T / B); a safety stop
     policy_hidden: Tuple[int, ...] = (256, 256)
     ensemble_size: int = 5  # N, used by ensemble_dagger only (others train one policy)
-    bc_updates: int = 1000  # gradient steps per iteration
+    bc_updates: int = 1000  # gradient steps of each fit (one fit per iteration)
+    bc_updates_initial: Optional[int] = None  # steps of the first fit, on D0 (None: bc_updates)
     bc_batch_size: int = 256
     bc_from_scratch: bool = True  # retrain BC from a fresh init each iteration, or continue
     rnd_hidden: int = 32
@@ -53,6 +54,7 @@ class SessionConfig:
     rnd_out: int = 64
     history_length: int = 0  # past observations stacked into the RND input
     rnd_updates: int = 1000
+    rnd_updates_initial: Optional[int] = None  # steps of the first RND fit (None: rnd_updates)
     rnd_batch_size: int = 256
     n_eval_episodes: int = 32
     eval_steps: int = 200  # longest evaluation episode (steps)
@@ -151,6 +153,10 @@ def validate_config(cfg: SessionConfig) -> None:
         "rnd_updates", "rnd_batch_size", "n_eval_episodes", "eval_steps",
     ):
         _positive_int(cfg, name)
+    for name in ("bc_updates_initial", "rnd_updates_initial"):
+        v = getattr(cfg, name)
+        if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v > 0):
+            raise ValueError(f"SessionConfig.{name} = {v!r} is invalid; allowed: None or an int > 0")
     for name in ("rnd_layers", "history_length"):
         _positive_int(cfg, name, allow_zero=True)
     if not cfg.policy_hidden or any(

@@ -140,8 +140,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         m = lambda v: thresholds.masked_mean(v, valid)
         return thresholds.DatasetMeans(rnd_error=m(err), discrepancy=m(disc), doubt=m(doubt))
 
-    def learn(hp: HyperParams, s: SessionState, key: jax.Array):
-        """Aggregated D -> observation statistics, BC, RND predictor, thresholds."""
+    def learn(hp: HyperParams, s: SessionState, key: jax.Array, first: bool = False):
+        """Aggregated D -> observation statistics, BC, RND predictor, thresholds.
+        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps."""
+        bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
+        rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
         stats = normalize.compute_stats(s.buffer.obs, s.buffer.count)
         policy = s.policy
@@ -151,11 +154,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
         policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
-                                   cfg.bc_updates, cfg.bc_batch_size, relabel)
+                                   bc_updates, cfg.bc_batch_size, relabel)
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
         if trains_rnd:
             rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
-                                            rnd_stats(stats), k_rnd, cfg.rnd_updates, cfg.rnd_batch_size)
+                                            rnd_stats(stats), k_rnd, rnd_updates, cfg.rnd_batch_size)
         th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer))
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
@@ -190,7 +193,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         _, buf, d0, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
                                        s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
-        s, bc_loss, rnd_loss = learn(hp, s, k_learn)
+        s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
         perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
 

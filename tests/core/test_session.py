@@ -235,3 +235,20 @@ def test_trace_replays_the_next_collection_round_without_history():
     steps = int(np.searchsorted(labelled, T)) + 1  # frames until T labels
     assert steps <= 32 and int(m.collection_steps) == steps
     assert int(m.expert_frames) == int(labelled[steps - 1])
+
+
+def test_first_fit_has_its_own_update_count():
+    """bc_updates_initial / rnd_updates_initial set the steps of the fit on D0 only: the
+    iteration-0 losses equal those of a session whose every fit has that many steps."""
+    hp = HyperParams.create()
+    runs = {}
+    for name, kw in {"long": dict(bc_updates=120, rnd_updates=120),
+                     "first_long": dict(bc_updates=3, rnd_updates=3, bc_updates_initial=120,
+                                        rnd_updates_initial=120)}.items():
+        session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=1, **kw), hp)
+        _, hist = run_seeds(session, hp, seed_keys(3, 1))
+        runs[name] = metrics_to_numpy(hist)
+    for key in ("bc_loss", "rnd_loss", "task_performance"):
+        np.testing.assert_array_equal(runs["long"][key][0], runs["first_long"][key][0])
+    # the second fit has 3 steps, not 120: its (tail-averaged) losses differ
+    assert not np.array_equal(runs["long"]["bc_loss"][1], runs["first_long"]["bc_loss"][1])

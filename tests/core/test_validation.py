@@ -37,6 +37,12 @@ def test_non_positive_T(value):
         f"SessionConfig.samples_per_iteration = {value} is invalid; allowed: an int > 0")
 
 
+@pytest.mark.parametrize("name", ["bc_updates_initial", "rnd_updates_initial"])
+def test_first_fit_updates(name):
+    assert error_of(cfg(**{name: 0})) == (
+        f"SessionConfig.{name} = 0 is invalid; allowed: None or an int > 0")
+
+
 def test_negative_W():
     assert error_of(hp=HyperParams.create(min_expert_time=-1)) == (
         "HyperParams.min_expert_time = -1 is invalid; allowed: an int >= 0")
