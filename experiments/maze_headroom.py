@@ -21,6 +21,8 @@ import numpy as np
 import optax
 
 from envs.maze import Maze, make_expert
+from envs.maze.env import MazeParams
+from envs.maze.layout import LAYOUTS
 
 
 def rollout(env, policy, key, n_episodes):
@@ -114,8 +116,9 @@ def main():
     ap.add_argument("--relabel", type=float, nargs="+", default=[0.0])
     ap.add_argument("--updates", type=int, default=4000)
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    ap.add_argument("--layout", default="12x12", choices=sorted(LAYOUTS))
     args = ap.parse_args()
-    env = Maze()
+    env = Maze(MazeParams(layout=LAYOUTS[args.layout]))
     expert = make_expert(env)
     oracle = lambda s: expert(s, jax.random.key(0))  # noqa: E731
     roll = jax.jit(rollout, static_argnums=(0, 1, 3))

@@ -6,6 +6,14 @@ Table 1 baselines run without a minimal expert time (Table 3 adds it as an ablat
 W = 0 for Lazy and Ensemble-DAgger, and RND-DAgger's W is its own Table 4 value.
 HG-DAgger's simulated human (our model, see ``rnd_dagger_jax.gates.hg_dagger_gate``) reacts
 after 3 frames of risk (0.3 s at 10 Hz) and hands back after 10 calm frames.
+
+Table 4 gives HalfCheetah a factor of 0 for Lazy-DAgger's beta_H and Ensemble-DAgger's chi.
+We keep the paper's rule as written (threshold = factor x mean measure over D), so both
+thresholds are 0 and any non-zero discrepancy (Lazy) or doubt (Ensemble) hands the expert
+the controls: on HalfCheetah those two methods collect from expert-driven frames only and
+switch about once per episode. The paper's own counts (312 and 1452 switches) show that its
+runs did not behave so; the text gives no other rule, so we report the literal one
+(BENCHMARKS.md discusses it) and a grid search may replace these defaults.
 """
 
 from __future__ import annotations
@@ -44,9 +52,22 @@ def _racecar():
     return env, make_expert(env)
 
 
+# The benchmark's maze: the 8x8-cell layout. On it GCBC (2x256) from 200 oracle episodes
+# scores 0.36-0.39, the paper's BC level (0.367); on the env's default 12x12 maze it stays
+# near 0.1 at this data scale whatever the method (BENCHMARKS.md).
+MAZE_LAYOUT = "8x8"
+
+
+def _maze_env():
+    from envs.maze import Maze
+    from envs.maze.env import MazeParams
+    from envs.maze.layout import LAYOUTS
+    return Maze(MazeParams(layout=LAYOUTS[MAZE_LAYOUT]))
+
+
 def _maze():
-    from envs.maze import Maze, make_expert
-    env = Maze()
+    from envs.maze import make_expert
+    env = _maze_env()
     return env, make_expert(env)
 
 
@@ -62,9 +83,11 @@ def _pointreach():
     return env, make_expert(env)
 
 
-def _render(module: str):
+def _render(module: str, env_factory=None):
     def render(*args, **kw):
         import importlib
+        if kw.get("env") is None and env_factory is not None:
+            kw["env"] = env_factory()  # the map the benchmark ran on
         return importlib.import_module(module).render_session(*args, **kw)
     return render
 
@@ -76,6 +99,11 @@ HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
 # last fit (warm start) on the aggregated D. RaceCar's BC from 10 oracle laps (2x256, batch
 # 256) reaches 0.39 / 0.66 / 0.80 success after 2k / 4k / 8k steps (4 seeds,
 # CPU): the fits must be long. BENCHMARKS.md has the sizing runs.
+# The quick preset (2-core CPU): a 128x128 policy at learning rate 3e-3, whose BC from the
+# same laps reaches 0.72 after 4k steps (0.59 after 8k: it starts to overfit).
+WARM_BC_QUICK = dict(policy_hidden=(128, 128), bc_from_scratch=False, bc_updates_initial=3000,
+                     bc_updates=500, rnd_updates_initial=1000, rnd_updates=250,
+                     hyper=dict(bc_lr=3e-3))
 WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates_initial=16000,
                      bc_updates=4000, rnd_updates_initial=8000, rnd_updates=2000)
 
@@ -100,9 +128,9 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
                          initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
             # D0: 10 oracle laps (a lap is ~380 decisions); BC from it: ~0.66 (envs/racecar)
-            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=4, initial_envs=10,
-                          initial_steps=400, max_steps_per_iteration=640, policy_hidden=(128, 128),
-                          bc_updates=500, rnd_updates=500, n_eval_episodes=32),
+            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=3, initial_envs=10,
+                          initial_steps=400, max_steps_per_iteration=640, **WARM_BC_QUICK,
+                          n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=10,
                           initial_steps=400, max_steps_per_iteration=640, **WARM_BC_PAPER,
                           n_eval_episodes=256),
@@ -110,15 +138,14 @@ ENV_SPECS: Dict[str, EnvSpec] = {
     ),
     "maze": EnvSpec(
         "maze", _maze, spaces.Composite((spaces.Keys(4), spaces.Box(1))), "success", 300,
-        _render("envs.maze"),
+        _render("envs.maze", _maze_env),
         _table4(0.8, 2.0, 2.5, 0.5, 3.0, 3, 2.0, 32, 0, 2, 5),
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
                          initial_steps=200, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=4, initial_envs=16,
+            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=3, initial_envs=16,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
-                          max_steps_per_iteration=640, policy_hidden=(128, 128),
-                          bc_updates=500, rnd_updates=500, n_eval_episodes=32),
+                          max_steps_per_iteration=640, **WARM_BC_QUICK, n_eval_episodes=32),
             "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
                           max_steps_per_iteration=640, **WARM_BC_PAPER, n_eval_episodes=256),
@@ -132,8 +159,8 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert)
             "quick": dict(n_envs=8, samples_per_iteration=500, n_iterations=3, initial_envs=1,
-                          initial_steps=1000, max_steps_per_iteration=640, policy_hidden=(128, 128),
-                          bc_updates=500, rnd_updates=500, n_eval_episodes=4),
+                          initial_steps=1000, max_steps_per_iteration=640, **WARM_BC_QUICK,
+                          n_eval_episodes=4),
             "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
                           initial_steps=1000, max_steps_per_iteration=1250, **WARM_BC_PAPER,
                           n_eval_episodes=32),
@@ -168,7 +195,7 @@ def method_settings(env: str, method: str, preset: str):
     static = dict(spec.presets[preset])
     static.update(action_space=spec.action_space, task_metric=spec.task_metric,
                   eval_steps=spec.eval_steps)
-    dynamic = {}
+    dynamic = dict(static.pop("hyper", {}))  # the preset's HyperParams (learning rates)
     for k, v in spec.table4.get(method, {}).items():
         (static if k in STATIC_KEYS else dynamic)[k] = v
     return static, dynamic

@@ -154,3 +154,70 @@ def write_all(run_dir: pathlib.Path, results, preset: str) -> None:
     plots.mkdir(exist_ok=True)
     plot_curves(results, plots)
     plot_interventions(run_dir, results, plots)
+
+
+def load_results(run_dir: pathlib.Path) -> Dict[Tuple[str, str], dict]:
+    """Every ``<env>/<method>/metrics.json`` under a run folder."""
+    import json
+    out = {}
+    for path in sorted(pathlib.Path(run_dir).glob("*/*/metrics.json")):
+        r = json.loads(path.read_text())
+        out[(r["env"], r["method"])] = r
+    return out
+
+
+def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
+    """Gather runs of one preset made apart (one env per device call, say) into ``out``:
+    their metrics and traces, a ``run.json`` and ``summary.json`` that name the parts, then
+    the table and plots of the whole."""
+    import json
+    import shutil
+    out = pathlib.Path(out)
+    results, runs, summaries = {}, [], []
+    for d in map(pathlib.Path, run_dirs):
+        part = load_results(d)
+        if not part:
+            raise ValueError(f"{d} holds no <env>/<method>/metrics.json")
+        clash = sorted(set(part) & set(results))
+        if clash:
+            raise ValueError(f"{d} repeats sessions of an earlier folder: {clash}")
+        results.update(part)
+        runs.append(json.loads((d / "run.json").read_text()))
+        if (d / "summary.json").exists():
+            summaries.append(json.loads((d / "summary.json").read_text()))
+        for (env, method) in part:
+            dst = out / env / method
+            dst.mkdir(parents=True, exist_ok=True)
+            for name in ("metrics.json", "trace.npz"):
+                if (d / env / method / name).exists():
+                    shutil.copy2(d / env / method / name, dst / name)
+    presets_used = {r["preset"] for r in results.values()}
+    if len(presets_used) != 1:
+        raise ValueError(f"the runs mix presets {sorted(presets_used)}; merge runs of one preset")
+    pictures = {r.get("picture_iteration", 1) for r in runs}
+    run = {**runs[0], "envs": [e for r in runs for e in r["envs"]], "picture_iteration": min(pictures),
+           "merged_from": [str(d) for d in run_dirs]}
+    (out / "run.json").write_text(json.dumps(run, indent=1))
+    if summaries:
+        summary = {"merged_from": [str(d) for d in run_dirs], "parts": summaries,
+                   "wall_time_s": sum(s["wall_time_s"] for s in summaries),
+                   "compile_time_s": sum(s.get("compile_time_s", 0.0) for s in summaries)}
+        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_all(out, results, presets_used.pop())
+    return results
+
+
+def main(argv=None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(prog="python -m experiments.report",
+                                description="Merge benchmark runs of one preset and write their table and plots.")
+    p.add_argument("runs", nargs="+", help="benchmark output folders")
+    p.add_argument("--out", required=True, help="folder of the merged run")
+    args = p.parse_args(argv)
+    results = merge(args.runs, args.out)
+    print(f"merged {len(results)} sessions into {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -57,6 +57,26 @@ def test_table_and_plots(finished):
     assert (finished / "plots" / "pointreach_curves.png").stat().st_size > 10_000
 
 
+def test_summary_records_times_and_versions(finished):
+    s = json.loads((finished / "summary.json").read_text())
+    assert s["preset"] == "tiny" and s["seeds"] == 2
+    assert 0.0 < s["compile_time_s"] < s["wall_time_s"]
+    assert [p["methods"] for p in s["programs"]] == [["expert"], ["bc", "rnd_dagger"]]
+    assert s["versions"]["jax"] == load(finished, "bc")["versions"]["jax"]
+    assert load(finished, "rnd_dagger")["compile_time_s"] == s["programs"][1]["compile_time_s"]
+
+
+def test_merge_of_runs_made_apart(finished, tmp_path):
+    from experiments import report
+    out = tmp_path / "merged"
+    results = report.merge([finished], out)
+    assert sorted(results) == [("pointreach", m) for m in ("bc", "expert", "rnd_dagger")]
+    assert load(out, "rnd_dagger") == load(finished, "rnd_dagger")
+    assert (out / "table.md").read_text() == (finished / "table.md").read_text()
+    with pytest.raises(ValueError, match="repeats sessions of an earlier folder"):
+        report.merge([finished, finished], tmp_path / "twice")
+
+
 def test_resume_after_kill_equals_uninterrupted(finished, tmp_path, monkeypatch):
     out = tmp_path / "killed"
     real_save = checkpoint.SessionCheckpointer.save
