@@ -41,6 +41,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--preset", default=None, help="quick (CPU default) or paper (GPU default)")
     p.add_argument("--out", default=None, help="output folder (default results/<preset>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices the seed axis is split over (default: all visible)")
     p.add_argument("--picture-iteration", type=int, default=1,
                    help="collection round whose interventions the maps show (default 1)")
     args = p.parse_args(argv)
@@ -58,6 +60,11 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput("--envs and --methods need at least one name each")
     if args.seeds < 1:
         raise BadInput(f"--seeds {args.seeds}: allowed values are integers >= 1")
+    if args.devices is not None:
+        import jax
+        visible = len(jax.devices())
+        if not 1 <= args.devices <= visible:
+            raise BadInput(f"--devices {args.devices}: allowed 1..{visible} (devices visible: {visible})")
     if args.preset is None:
         if gpu_present is None:
             import jax
@@ -194,32 +201,36 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
     ckpt = checkpoint.SessionCheckpointer(folder / ("checkpoint_" + "+".join(methods)),
                                           {**run, "env": env_name, "session_methods": methods, "configs": configs})
     over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
-    init = jax.jit(jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None)))
-    step = jax.jit(jax.vmap(over_seeds(session.iterate, (None, 0)), in_axes=(0, 0)), donate_argnums=(1,))
+    batched_init = jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None))
+    batched_step = jax.vmap(over_seeds(session.iterate, (None, 0)), in_axes=(0, 0))
     t0 = time.perf_counter()
+    seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
+    hp_in, keys_in = seeds.place_hp(hp), seeds.place_keys(keys)
+    init, step = seeds.compile(batched_init, batched_step)
     # Compile ahead of time, so that compilation is timed on its own (the persistent cache
     # makes a resumed or repeated run's compile a cache read).
-    state_shape = jax.eval_shape(init, hp, keys)[0]
-    init, step = init.lower(hp, keys).compile(), step.lower(hp, state_shape).compile()
+    state_shape = jax.eval_shape(init, hp_in, keys_in)[0]
+    init, step = init.lower(hp_in, keys_in).compile(), step.lower(hp_in, state_shape).compile()
     compile_s = time.perf_counter() - t0
     bar = bar_factory(f"{env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
     restored = None
     if ckpt.latest() is not None:
-        restored = ckpt.restore(state_shape)
+        restored = ckpt.restore(seeds.unpadded_shape(state_shape))
     if restored is None:
-        state, m = init(hp, keys)
-        iterations = [to_lists_per_method(m, methods)]
+        state, m = init(hp_in, keys_in)
+        iterations = [to_lists_per_method(seeds.metrics(m), methods)]
         start = 0
-        ckpt.save(0, state, iterations)
+        ckpt.save(0, seeds.for_checkpoint(state), iterations)
     else:
         start, state, iterations = restored
+        state = seeds.place_state(state)
     bar.update(start + 1)
     for i in range(start, cfg.n_iterations):
         if i + 1 == args.picture_iteration:
             save_traces(session, hp, state, methods, folder, cfg)
-        state, m = step(hp, state)
-        iterations.append(to_lists_per_method(m, methods))
-        ckpt.save(i + 1, state, iterations)
+        state, m = step(hp_in, state)
+        iterations.append(to_lists_per_method(seeds.metrics(m), methods))
+        ckpt.save(i + 1, seeds.for_checkpoint(state), iterations)
         bar.update(1)
     bar.close()
     wall = time.perf_counter() - t0
@@ -234,6 +245,58 @@ def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
         finals[method].write_text(json.dumps(res, indent=1))
         out[method] = res
     return out
+
+
+class SeedAxis:
+    """Where the seed axis (axis 1 of ``[methods, seeds, ...]``) lives: on one device, or
+    split over ``n_devices`` with ``rnd_dagger_jax.sharding`` (padded to a multiple of the
+    device count with copies of the last seed; the copies never reach metrics or
+    checkpoints, which hold exactly ``n_seeds`` seeds, so a run resumes on any device count)."""
+
+    def __init__(self, n_devices: Optional[int], n_seeds: int):
+        import jax
+        from rnd_dagger_jax import sharding
+        self.sh, self.n_seeds = sharding, n_seeds
+        n = len(jax.devices()) if n_devices is None else n_devices
+        self.mesh = sharding.make_mesh(n) if n > 1 else None
+
+    def compile(self, batched_init, batched_step):
+        import jax
+        if self.mesh is None:
+            return jax.jit(batched_init), jax.jit(batched_step, donate_argnums=(1,))
+        sb = self.sh.shard_batched
+        return (sb(batched_init, self.mesh, in_axes=(None, 0), out_axes=1),
+                sb(batched_step, self.mesh, in_axes=(None, 1), out_axes=1, donate_argnums=(1,)))
+
+    def place_hp(self, hp):
+        return hp if self.mesh is None else self.sh.replicate(hp, self.mesh)
+
+    def place_keys(self, keys):
+        if self.mesh is None:
+            return keys
+        return self.sh.shard_axis(self.sh.pad_axis(keys, self.sh.n_shards(self.mesh))[0], self.mesh)
+
+    def place_state(self, state):
+        if self.mesh is None:
+            return state
+        padded = self.sh.pad_axis(state, self.sh.n_shards(self.mesh), axis=1)[0]
+        return self.sh.shard_axis(padded, self.mesh, axis=1)
+
+    def _unpad(self, tree):
+        return tree if self.mesh is None else self.sh.unpad_axis(self.sh.fetch(tree), self.n_seeds, axis=1)
+
+    def metrics(self, m):
+        return self._unpad(m)
+
+    def for_checkpoint(self, state):
+        return self._unpad(state)
+
+    def unpadded_shape(self, shape):
+        import jax
+        if self.mesh is None:
+            return shape
+        return jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+            (x.shape[0], self.n_seeds) + tuple(x.shape[2:]), x.dtype), shape)
 
 
 def to_lists_per_method(m, methods) -> dict:
@@ -308,6 +371,7 @@ def main(argv=None) -> int:
     summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "resumed": bool(args.resume),
+               "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
                              "compile_time_s": r.get("compile_time_s")} for (e, ms), r in programs.items()]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))

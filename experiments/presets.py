@@ -158,9 +158,10 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert)
-            "quick": dict(n_envs=8, samples_per_iteration=500, n_iterations=3, initial_envs=1,
-                          initial_steps=1000, max_steps_per_iteration=640, **WARM_BC_QUICK,
-                          n_eval_episodes=4),
+            # MJX on two CPU cores runs ~5k steps/s: T = 300 with a 400-step cap, 2 evaluation episodes
+            "quick": dict(n_envs=8, samples_per_iteration=300, n_iterations=3, initial_envs=1,
+                          initial_steps=1000, max_steps_per_iteration=400, **WARM_BC_QUICK,
+                          n_eval_episodes=2),
             "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
                           initial_steps=1000, max_steps_per_iteration=1250, **WARM_BC_PAPER,
                           n_eval_episodes=32),

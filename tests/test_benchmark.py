@@ -131,6 +131,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
                            "ensemble_dagger, hg_dagger, rnd_dagger"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
     (["--preset", "huge"], "--preset 'huge': allowed: quick, paper"),
+    (["--devices", "2"], "--devices 2: allowed 1..1 (devices visible: 1)"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -144,3 +145,35 @@ def test_out_holding_another_run_is_refused(finished, capsys):
                            "--out", str(finished), "--resume"])
     assert code == 2
     assert "holds a different run (differs in: methods, seeds)" in capsys.readouterr().err
+
+
+def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):
+    """--devices 2 with 3 seeds (padded to 4) on 2 forced CPU devices: seeds 0 and 1 equal
+    the one-device run's (counts and task performance exactly, thresholds to float32
+    rounding: XLA compiles for the per-device batch), and the padding is not in the output."""
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(root),
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"}
+    out = tmp_path / "two"
+    cmd = [sys.executable, "-m", "experiments.benchmark", "--envs", "pointreach", "--methods",
+           "bc,rnd_dagger", "--seeds", "3", "--preset", "tiny", "--devices", "2", "--out", str(out)]
+    proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((out / "summary.json").read_text())["devices"] == 2
+    for method in ("bc", "rnd_dagger"):
+        one, two = load(finished, method)["iterations"], load(out, method)["iterations"]
+        assert len(one) == len(two)
+        for a, b in zip(one, two):
+            for f in ("dataset_size", "context_switches", "expert_frames", "total_expert_time",
+                      "task_performance"):
+                assert len(b[f]) == 3, f
+                assert b[f][:2] == a[f], (method, f)
+            for k, v in a["thresholds"].items():
+                np.testing.assert_allclose(b["thresholds"][k][:2], v, rtol=2e-6)
