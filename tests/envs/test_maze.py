@@ -471,3 +471,18 @@ def test_render_session_writes_a_png(env, expert, tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     with pytest.raises(ValueError, match=r"pos must be \[T, B, 2\]"):
         render_session(out["pos"][..., :1], expert_control, out["done"] > 0, tmp_path / "x.png")
+
+
+def test_the_benchmarks_8x8_maze_and_its_oracle():
+    """The benchmark runs on MAZE_8X8 (experiments.presets.MAZE_LAYOUT): 17 x 17 blocks,
+    connected, and the oracle solves it from the spawn distribution."""
+    from experiments import presets
+
+    walls = layout_lib.parse_layout(layout_lib.LAYOUTS["8x8"])
+    assert walls.shape == (17, 17) and presets.MAZE_LAYOUT == "8x8"
+    env8, expert8 = presets.ENV_SPECS["maze"].build()
+    np.testing.assert_array_equal(env8.walls_np, walls)
+    state = jax.vmap(env8.reset)(jax.random.split(jax.random.key(5), 64))
+    out, _ = _run(env8, lambda s: expert8(s, jax.random.key(0)), state, env8.params.max_steps)
+    assert (out["success"] * out["live"]).sum(0).mean() >= 0.98
+    assert np.median(out["live"].sum(0)) < 100  # a shorter horizon than the 12x12 maze
