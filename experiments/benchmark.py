@@ -13,6 +13,7 @@ Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import json
 import os
@@ -43,6 +44,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--devices", type=int, default=None,
                    help="devices the seed axis is split over (default: all visible)")
+    p.add_argument("--compile-workers", type=int, default=None,
+                   help="programs compiled at once (default: one per program, at most the CPU count)")
     p.add_argument("--picture-iteration", type=int, default=1,
                    help="collection round whose interventions the maps show (default 1)")
     args = p.parse_args(argv)
@@ -60,6 +63,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput("--envs and --methods need at least one name each")
     if args.seeds < 1:
         raise BadInput(f"--seeds {args.seeds}: allowed values are integers >= 1")
+    if args.compile_workers is not None and args.compile_workers < 1:
+        raise BadInput(f"--compile-workers {args.compile_workers}: allowed values are integers >= 1")
     if args.devices is not None:
         import jax
         visible = len(jax.devices())
@@ -176,75 +181,105 @@ def run_expert(env_name: str, args, bar_factory) -> dict:
     return out
 
 
+class Program:
+    """One env's learning methods as ONE compiled program (SessionConfig.method = 'any'):
+    vmap over methods of vmap over seeds. ``prepare`` builds it (host work), ``compile``
+    compiles it ahead of time (thread-safe: several programs compile at once), ``run`` runs
+    it, checkpointed after every iteration."""
+
+    def __init__(self, env_name: str, methods: list, args, run: dict):
+        import jax
+        import jax.numpy as jnp
+
+        from experiments import checkpoint, presets
+        from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
+
+        self.env_name, self.methods, self.args = env_name, methods, args
+        self.finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
+        self.done = all(f.exists() for f in self.finals.values())
+        if self.done:
+            return
+        spec = presets.ENV_SPECS[env_name]
+        static, dynamic = presets.env_settings(env_name, methods, args.preset)
+        self.cfg = cfg = SessionConfig(method="any", **static)
+        hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
+        self.hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+        env, expert = spec.build()
+        self.session = make_session(env, expert, cfg, self.hp)
+        self.configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]})
+                        for m in methods}
+        self.folder = args.out / env_name
+        self.ckpt = checkpoint.SessionCheckpointer(
+            self.folder / ("checkpoint_" + "+".join(methods)),
+            {**run, "env": env_name, "session_methods": methods, "configs": self.configs})
+        self.seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
+        self.hp_in = self.seeds.place_hp(self.hp)
+        self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds))
+        self.compile_s = None
+
+    def compile(self) -> "Program":
+        """Lower and compile init and step ahead of time, so that compilation is timed on
+        its own (the persistent cache makes a repeated run's compile a cache read)."""
+        import jax
+        t0 = time.perf_counter()
+        over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
+        batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
+        batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
+        init, step = self.seeds.compile(batched_init, batched_step)
+        self.state_shape = jax.eval_shape(init, self.hp_in, self.keys_in)[0]
+        self.init = init.lower(self.hp_in, self.keys_in).compile()
+        self.step = step.lower(self.hp_in, self.state_shape).compile()
+        self.compiled_at = time.perf_counter()
+        self.compile_s = self.compiled_at - t0
+        return self
+
+    def run(self, bar_factory) -> dict:
+        import jax
+        if self.done:
+            return {m: json.loads(f.read_text()) for m, f in self.finals.items()}
+        args, methods, seeds, ckpt, cfg = self.args, self.methods, self.seeds, self.ckpt, self.cfg
+        t0 = time.perf_counter()
+        bar = bar_factory(f"{self.env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
+        restored = None
+        if ckpt.latest() is not None:
+            restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
+        if restored is None:
+            state, m = self.init(self.hp_in, self.keys_in)
+            iterations = [to_lists_per_method(seeds.metrics(m), methods)]
+            start = 0
+            ckpt.save(0, seeds.for_checkpoint(state), iterations)
+        else:
+            start, state, iterations = restored
+            state = seeds.place_state(state)
+        bar.update(start + 1)
+        for i in range(start, cfg.n_iterations):
+            if i + 1 == args.picture_iteration:
+                save_traces(self.session, self.hp, state, methods, self.folder, cfg)
+            state, m = self.step(self.hp_in, state)
+            iterations.append(to_lists_per_method(seeds.metrics(m), methods))
+            ckpt.save(i + 1, seeds.for_checkpoint(state), iterations)
+            bar.update(1)
+        bar.close()
+        wall = time.perf_counter() - t0 + self.compile_s
+        out = {}
+        for j, method in enumerate(methods):
+            res = {"env": self.env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
+                   "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
+                   "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
+                   "wall_time_shared_with": methods,
+                   "iterations": [it[method] for it in iterations]}
+            self.finals[method].parent.mkdir(parents=True, exist_ok=True)
+            self.finals[method].write_text(json.dumps(res, indent=1))
+            out[method] = res
+        return out
+
+
 def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
-    """All learning methods of one env as ONE compiled program (SessionConfig.method =
-    'any'): vmap over methods of vmap over seeds, checkpointed after every iteration."""
-    import jax
-    import jax.numpy as jnp
-
-    from experiments import checkpoint, presets
-    from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
-
-    finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
-    if all(f.exists() for f in finals.values()):
-        return {m: json.loads(f.read_text()) for m, f in finals.items()}
-    spec = presets.ENV_SPECS[env_name]
-    static, dynamic = presets.env_settings(env_name, methods, args.preset)
-    cfg = SessionConfig(method="any", **static)
-    hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
-    hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
-    env, expert = spec.build()
-    session = make_session(env, expert, cfg, hp)
-    keys = seed_keys(0, args.seeds)
-    configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}) for m in methods}
-    folder = args.out / env_name
-    ckpt = checkpoint.SessionCheckpointer(folder / ("checkpoint_" + "+".join(methods)),
-                                          {**run, "env": env_name, "session_methods": methods, "configs": configs})
-    over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
-    batched_init = jax.vmap(over_seeds(session.init, (None, 0)), in_axes=(0, None))
-    batched_step = jax.vmap(over_seeds(session.iterate, (None, 0)), in_axes=(0, 0))
-    t0 = time.perf_counter()
-    seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
-    hp_in, keys_in = seeds.place_hp(hp), seeds.place_keys(keys)
-    init, step = seeds.compile(batched_init, batched_step)
-    # Compile ahead of time, so that compilation is timed on its own (the persistent cache
-    # makes a resumed or repeated run's compile a cache read).
-    state_shape = jax.eval_shape(init, hp_in, keys_in)[0]
-    init, step = init.lower(hp_in, keys_in).compile(), step.lower(hp_in, state_shape).compile()
-    compile_s = time.perf_counter() - t0
-    bar = bar_factory(f"{env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
-    restored = None
-    if ckpt.latest() is not None:
-        restored = ckpt.restore(seeds.unpadded_shape(state_shape))
-    if restored is None:
-        state, m = init(hp_in, keys_in)
-        iterations = [to_lists_per_method(seeds.metrics(m), methods)]
-        start = 0
-        ckpt.save(0, seeds.for_checkpoint(state), iterations)
-    else:
-        start, state, iterations = restored
-        state = seeds.place_state(state)
-    bar.update(start + 1)
-    for i in range(start, cfg.n_iterations):
-        if i + 1 == args.picture_iteration:
-            save_traces(session, hp, state, methods, folder, cfg)
-        state, m = step(hp_in, state)
-        iterations.append(to_lists_per_method(seeds.metrics(m), methods))
-        ckpt.save(i + 1, seeds.for_checkpoint(state), iterations)
-        bar.update(1)
-    bar.close()
-    wall = time.perf_counter() - t0
-    out = {}
-    for j, method in enumerate(methods):
-        res = {"env": env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
-               "config": configs[method], "jax_version": jax.__version__, "versions": versions(),
-               "device": device_name(),
-               "wall_time_s": wall, "compile_time_s": compile_s, "wall_time_shared_with": methods,
-               "iterations": [it[method] for it in iterations]}
-        finals[method].parent.mkdir(parents=True, exist_ok=True)
-        finals[method].write_text(json.dumps(res, indent=1))
-        out[method] = res
-    return out
+    """One program, compiled then run (see ``Program``)."""
+    program = Program(env_name, methods, args, run)
+    if not program.done:
+        program.compile()
+    return program.run(bar_factory)
 
 
 class SeedAxis:
@@ -353,30 +388,44 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results = {}
     bar_factory = lambda desc, total: tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, file=sys.stdout)
+    learners = [m for m in args.methods if m != "expert"]
     try:
-        for env_name in args.envs:
-            if "expert" in args.methods:
-                results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
-            learners = [m for m in args.methods if m != "expert"]
-            for group in presets.method_groups(learners):
-                for method, res in run_env(env_name, group, args, run, bar_factory).items():
-                    results[(env_name, method)] = res
+        # Every program is built first, then all compile at once in threads (XLA compiles
+        # outside the GIL) while the ones already compiled run, in order.
+        programs = [Program(e, g, args, run) for e in args.envs for g in presets.method_groups(learners)]
+        todo = [p for p in programs if not p.done]
+        workers = args.compile_workers or max(1, min(len(todo), os.cpu_count() or 1))
+        t_compile = time.perf_counter()
+        with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+            compiled = {id(p): pool.submit(p.compile) for p in todo}
+            for env_name in args.envs:
+                if "expert" in args.methods:
+                    results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
+                for p in (p for p in programs if p.env_name == env_name):
+                    if not p.done:
+                        compiled[id(p)].result()
+                    for method, res in p.run(bar_factory).items():
+                        results[(env_name, method)] = res
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    # compilation alone: from the start of the pool until the last program was compiled
+    compile_wall = max((p.compiled_at for p in todo), default=t_compile) - t_compile
     report.write_all(args.out, results, args.preset)
     total = time.perf_counter() - t0
-    programs = {(r["env"], tuple(r.get("wall_time_shared_with", [r["method"]]))): r for r in results.values()}
-    compile_s = sum(r.get("compile_time_s", 0.0) for r in programs.values())
+    by_program = {(r["env"], tuple(r.get("wall_time_shared_with", [r["method"]]))): r for r in results.values()}
+    compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
     summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
-               "compile_time_s": compile_s, "resumed": bool(args.resume),
+               "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
+               "compile_workers": workers, "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
-                             "compile_time_s": r.get("compile_time_s")} for (e, ms), r in programs.items()]}
+                             "compile_time_s": r.get("compile_time_s")} for (e, ms), r in by_program.items()]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"done: {len(results)} sessions x {args.seeds} seeds in {total:.0f} s "
-          f"(compiling the session programs: {compile_s:.0f} s); "
+          f"(compiling the session programs: {compile_wall:.0f} s with {workers} at once, "
+          f"{compile_s:.0f} s added up); "
           f"table {args.out / 'table.md'}, plots {args.out / 'plots'}")
     return 0
 
