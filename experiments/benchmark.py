@@ -3,10 +3,12 @@
     python -m experiments.benchmark [--envs racecar,maze,halfcheetah]
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds 8] [--preset quick|paper] [--out results/NAME] [--resume]
+        [--devices N] [--compile-workers N] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
-``--resume`` continues an interrupted run and gives the same final metrics.
+``--resume`` continues an interrupted run and gives the same final metrics. ``--devices``
+splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
 
@@ -45,7 +47,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--devices", type=int, default=None,
                    help="devices the seed axis is split over (default: all visible)")
     p.add_argument("--compile-workers", type=int, default=None,
-                   help="programs compiled at once (default: one per program, at most the CPU count)")
+                   help="programs compiled at once (default: 1 on a CPU backend, else one per "
+                        "program up to the CPU count)")
     p.add_argument("--picture-iteration", type=int, default=1,
                    help="collection round whose interventions the maps show (default 1)")
     args = p.parse_args(argv)
@@ -260,12 +263,14 @@ class Program:
             ckpt.save(i + 1, seeds.for_checkpoint(state), iterations)
             bar.update(1)
         bar.close()
-        wall = time.perf_counter() - t0 + self.compile_s
+        run_s = time.perf_counter() - t0
+        wall = run_s + self.compile_s
         out = {}
         for j, method in enumerate(methods):
             res = {"env": self.env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
                    "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
                    "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
+                   "run_time_s": run_s,
                    "wall_time_shared_with": methods,
                    "iterations": [it[method] for it in iterations]}
             self.finals[method].parent.mkdir(parents=True, exist_ok=True)
@@ -394,7 +399,10 @@ def main(argv=None) -> int:
         # outside the GIL) while the ones already compiled run, in order.
         programs = [Program(e, g, args, run) for e in args.envs for g in presets.method_groups(learners)]
         todo = [p for p in programs if not p.done]
-        workers = args.compile_workers or max(1, min(len(todo), os.cpu_count() or 1))
+        # On a CPU backend the programs' runs need the same cores: compiling at once measured
+        # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
+        default_workers = 1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1)
+        workers = args.compile_workers or max(1, default_workers)
         t_compile = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
             compiled = {id(p): pool.submit(p.compile) for p in todo}
@@ -421,7 +429,8 @@ def main(argv=None) -> int:
                "compile_workers": workers, "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
-                             "compile_time_s": r.get("compile_time_s")} for (e, ms), r in by_program.items()]}
+                             "compile_time_s": r.get("compile_time_s"), "run_time_s": r.get("run_time_s")}
+                            for (e, ms), r in by_program.items()]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"done: {len(results)} sessions x {args.seeds} seeds in {total:.0f} s "
           f"(compiling the session programs: {compile_wall:.0f} s with {workers} at once, "

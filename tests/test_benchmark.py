@@ -63,7 +63,10 @@ def test_summary_records_times_and_versions(finished):
     assert 0.0 < s["compile_time_s"] < s["wall_time_s"]
     assert [p["methods"] for p in s["programs"]] == [["expert"], ["bc", "rnd_dagger"]]
     assert s["versions"]["jax"] == load(finished, "bc")["versions"]["jax"]
-    assert load(finished, "rnd_dagger")["compile_time_s"] == s["programs"][1]["compile_time_s"]
+    m = load(finished, "rnd_dagger")
+    assert m["compile_time_s"] == s["programs"][1]["compile_time_s"]
+    assert m["wall_time_s"] == pytest.approx(m["compile_time_s"] + m["run_time_s"])
+    assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
 
 
 def test_merge_of_runs_made_apart(finished, tmp_path):
