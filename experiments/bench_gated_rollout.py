@@ -16,26 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import jax
 import jax.numpy as jnp
 
 from experiments import presets
+from experiments.timing import best_time
 from rnd_dagger_jax import bc, normalize
 from rnd_dagger_jax.config import HyperParams, SessionConfig
 from rnd_dagger_jax.rollout import Counters, Learner, select
 from rnd_dagger_jax.session import make_session
-
-
-def best_time(fn, *args, repeats: int = 3) -> float:
-    jax.block_until_ready(fn(*args))  # compile
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def measure(env_name: str, n_envs: int, frames: int, repeats: int = 3, env_expert=None,

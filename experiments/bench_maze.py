@@ -21,22 +21,12 @@ import argparse
 import json
 import os
 import platform
-import time
 
 import jax
 import jax.numpy as jnp
 
 from envs.maze import Maze, make_expert
-
-
-def _best_time(fn, *args, repeats):
-    jax.block_until_ready(fn(*args))  # compile + warm up
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best
+from experiments.timing import best_time
 
 
 def bench(env, expert, batch, steps, repeats):
@@ -87,10 +77,10 @@ def bench(env, expert, batch, steps, repeats):
         acc, _ = jax.lax.scan(body, jnp.float32(0.0), jax.random.split(key, steps))
         return acc
 
-    t_env = _best_time(env_only, state, repeats=repeats)
-    t_orc = _best_time(with_oracle, state, repeats=repeats)
-    t_rst = _best_time(resets, jax.random.key(2), repeats=repeats)
-    t_alone = _best_time(oracle_only, state, repeats=repeats)
+    t_env = best_time(env_only, state, repeats=repeats)
+    t_orc = best_time(with_oracle, state, repeats=repeats)
+    t_rst = best_time(resets, jax.random.key(2), repeats=repeats)
+    t_alone = best_time(oracle_only, state, repeats=repeats)
     oracle_step = t_alone / steps
     return {
         "batch": batch,

@@ -186,7 +186,7 @@ def run_expert(env_name: str, args, bar_factory) -> dict:
 
 class Program:
     """One env's learning methods as ONE compiled program (SessionConfig.method = 'any'):
-    vmap over methods of vmap over seeds. ``prepare`` builds it (host work), ``compile``
+    vmap over methods of vmap over seeds. The constructor builds it (host work), ``compile``
     compiles it ahead of time (thread-safe: several programs compile at once), ``run`` runs
     it, checkpointed after every iteration."""
 
@@ -248,9 +248,9 @@ class Program:
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
         if restored is None:
             state, m = self.init(self.hp_in, self.keys_in)
-            iterations = [to_lists_per_method(seeds.metrics(m), methods)]
+            iterations = [to_lists_per_method(seeds.unpad(m), methods)]
             start = 0
-            ckpt.save(0, seeds.for_checkpoint(state), iterations)
+            ckpt.save(0, seeds.unpad(state), iterations)
         else:
             start, state, iterations = restored
             state = seeds.place_state(state)
@@ -259,8 +259,8 @@ class Program:
             if i + 1 == args.picture_iteration:
                 save_traces(self.session, self.hp, state, methods, self.folder, cfg)
             state, m = self.step(self.hp_in, state)
-            iterations.append(to_lists_per_method(seeds.metrics(m), methods))
-            ckpt.save(i + 1, seeds.for_checkpoint(state), iterations)
+            iterations.append(to_lists_per_method(seeds.unpad(m), methods))
+            ckpt.save(i + 1, seeds.unpad(state), iterations)
             bar.update(1)
         bar.close()
         run_s = time.perf_counter() - t0
@@ -277,14 +277,6 @@ class Program:
             self.finals[method].write_text(json.dumps(res, indent=1))
             out[method] = res
         return out
-
-
-def run_env(env_name: str, methods: list, args, run: dict, bar_factory) -> dict:
-    """One program, compiled then run (see ``Program``)."""
-    program = Program(env_name, methods, args, run)
-    if not program.done:
-        program.compile()
-    return program.run(bar_factory)
 
 
 class SeedAxis:
@@ -322,14 +314,9 @@ class SeedAxis:
         padded = self.sh.pad_axis(state, self.sh.n_shards(self.mesh), axis=1)[0]
         return self.sh.shard_axis(padded, self.mesh, axis=1)
 
-    def _unpad(self, tree):
+    def unpad(self, tree):
+        """Exactly ``n_seeds`` seeds of a (possibly sharded) tree: for metrics and checkpoints."""
         return tree if self.mesh is None else self.sh.unpad_axis(self.sh.fetch(tree), self.n_seeds, axis=1)
-
-    def metrics(self, m):
-        return self._unpad(m)
-
-    def for_checkpoint(self, state):
-        return self._unpad(state)
 
     def unpadded_shape(self, shape):
         import jax
@@ -405,13 +392,13 @@ def main(argv=None) -> int:
         workers = args.compile_workers or max(1, default_workers)
         t_compile = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-            compiled = {id(p): pool.submit(p.compile) for p in todo}
+            compiled = {p: pool.submit(p.compile) for p in todo}
             for env_name in args.envs:
                 if "expert" in args.methods:
                     results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
                 for p in (p for p in programs if p.env_name == env_name):
                     if not p.done:
-                        compiled[id(p)].result()
+                        compiled[p].result()
                     for method, res in p.run(bar_factory).items():
                         results[(env_name, method)] = res
     except checkpoint.CheckpointError as e:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+import sys
 from typing import Dict, Tuple
 
 import numpy as np
@@ -214,7 +215,11 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="benchmark output folders")
     p.add_argument("--out", required=True, help="folder of the merged run")
     args = p.parse_args(argv)
-    results = merge(args.runs, args.out)
+    try:
+        results = merge(args.runs, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(f"merged {len(results)} sessions into {args.out}")
     return 0
 
