@@ -196,8 +196,13 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
     if len(presets_used) != 1:
         raise ValueError(f"the runs mix presets {sorted(presets_used)}; merge runs of one preset")
     pictures = {r.get("picture_iteration", 1) for r in runs}
-    run = {**runs[0], "envs": [e for r in runs for e in r["envs"]], "picture_iteration": min(pictures),
-           "merged_from": [str(d) for d in run_dirs]}
+    envs = list(dict.fromkeys(e for r in runs for e in r["envs"]))  # each once, in order
+    jax_versions = sorted({r["jax_version"] for r in results.values()})
+    devices = sorted({r["device"] for r in results.values()})
+    run = {**runs[0], "envs": envs, "picture_iteration": min(pictures),
+           # parts may have run on other machines or versions: say so, never one of them
+           "jax_version": jax_versions[0] if len(jax_versions) == 1 else jax_versions,
+           "devices": devices, "merged_from": [str(d) for d in run_dirs], "parts": runs}
     (out / "run.json").write_text(json.dumps(run, indent=1))
     if summaries:
         summary = {"merged_from": [str(d) for d in run_dirs], "parts": summaries,

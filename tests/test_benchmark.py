@@ -76,6 +76,10 @@ def test_merge_of_runs_made_apart(finished, tmp_path):
     assert sorted(results) == [("pointreach", m) for m in ("bc", "expert", "rnd_dagger")]
     assert load(out, "rnd_dagger") == load(finished, "rnd_dagger")
     assert (out / "table.md").read_text() == (finished / "table.md").read_text()
+    run = json.loads((out / "run.json").read_text())
+    assert run["envs"] == ["pointreach"] and run["merged_from"] == [str(finished)]
+    assert run["jax_version"] == load(finished, "bc")["jax_version"]
+    assert run["devices"] == [load(finished, "bc")["device"]]
     with pytest.raises(ValueError, match="repeats sessions of an earlier folder"):
         report.merge([finished, finished], tmp_path / "twice")
 
@@ -180,3 +184,22 @@ def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):
                 assert b[f][:2] == a[f], (method, f)
             for k, v in a["thresholds"].items():
                 np.testing.assert_allclose(b["thresholds"][k][:2], v, rtol=2e-6)
+
+
+def test_merge_of_one_env_split_over_runs(finished, tmp_path):
+    """One env's methods run apart (a part stopped, finished elsewhere) merge into one table."""
+    import shutil
+    from experiments import report
+    parts = []
+    for name, methods in (("a", ("expert", "bc")), ("b", ("rnd_dagger",))):
+        d = tmp_path / name
+        for m in methods:
+            shutil.copytree(finished / "pointreach" / m, d / "pointreach" / m)
+        shutil.copy2(finished / "run.json", d / "run.json")
+        parts.append(d)
+    out = tmp_path / "merged"
+    results = report.merge(parts, out)
+    assert sorted(m for _, m in results) == ["bc", "expert", "rnd_dagger"]
+    run = json.loads((out / "run.json").read_text())
+    assert run["envs"] == ["pointreach"] and len(run["parts"]) == 2
+    assert (out / "table.md").read_text() == (finished / "table.md").read_text()
