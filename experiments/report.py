@@ -81,6 +81,12 @@ def table_markdown(results: Dict[Tuple[str, str], dict], preset: str) -> str:
     lines += ["", f"| total expert time (paper) | {head} |", "|---|" + "---|" * len(envs)]
     for m, row in presets.PAPER_TABLE6.items():
         lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(row.get(e, "") for e in envs) + " |")
+    lines += ["", "## Ran on", ""]
+    machines: Dict[Tuple[str, str], list] = {}
+    for (e, m), r in sorted(results.items(), key=lambda kv: (envs.index(kv[0][0]), methods.index(kv[0][1]))):
+        machines.setdefault((r["device"], r["jax_version"]), []).append(f"{e}/{m}")
+    for (device, jax_version), sessions in machines.items():
+        lines.append(f"- {device}, jax {jax_version}: {', '.join(sessions)}")
     return "\n".join(lines) + "\n"
 
 

@@ -54,6 +54,9 @@ def test_metrics_schema_and_invariants(finished, method):
 def test_table_and_plots(finished):
     table = (finished / "table.md").read_text()
     assert "| RND-DAgger |" in table and "## The paper's numbers" in table
+    bc = load(finished, "bc")
+    assert table.endswith(f"## Ran on\n\n- {bc['device']}, jax {bc['jax_version']}: "
+                          "pointreach/expert, pointreach/bc, pointreach/rnd_dagger\n")
     assert (finished / "plots" / "pointreach_curves.png").stat().st_size > 10_000
 
 
