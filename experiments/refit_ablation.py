@@ -1,0 +1,67 @@
+"""Warm-started fits against refits from scratch, on one env's preset.
+
+    python -m experiments.refit_ablation --env racecar --preset quick --methods dagger,hg_dagger,rnd_dagger
+
+The preset's own learner continues from the last fit each round (``bc_from_scratch=False``,
+``bc_updates`` steps a round). The ablation refits the policy from a fresh init every round
+for ``bc_updates_initial`` steps (the first fit's length), all else equal. Both run as one
+compiled ``SessionConfig(method="any")`` program over methods and ``--seeds`` seeds; prints
+the mean task performance per round for each method and learner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import presets
+from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
+
+
+def run(env_name, methods, preset, seeds, scratch: bool):
+    static, dynamic = presets.env_settings(env_name, methods, preset)
+    cfg = SessionConfig(method="any", **static)
+    if scratch:
+        cfg = dataclasses.replace(cfg, bc_from_scratch=True, bc_updates=cfg.bc_updates_initial or cfg.bc_updates)
+    hp = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, **dynamic[m]) for m in methods])
+    env, expert = presets.ENV_SPECS[env_name].build()
+    session = make_session(env, expert, cfg, hp)
+    over_seeds = jax.vmap(session.run, in_axes=(None, 0))
+    run_all = jax.jit(jax.vmap(over_seeds, in_axes=(0, None)))
+    t = time.perf_counter()
+    _, m = run_all(hp, seed_keys(0, seeds))
+    perf = np.asarray(jax.block_until_ready(m.task_performance))  # [methods, seeds, rounds]
+    return perf, time.perf_counter() - t, cfg
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="racecar", choices=presets.ENVS)
+    ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
+    ap.add_argument("--methods", default="dagger,hg_dagger,rnd_dagger")
+    ap.add_argument("--seeds", type=int, default=8)
+    args = ap.parse_args()
+    methods = args.methods.split(",")
+    bad = [m for m in methods if m not in presets.METHODS or m in ("expert", "ensemble_dagger")]
+    if bad:
+        raise SystemExit(f"--methods: {bad} not allowed; allowed: bc, dagger, lazy_dagger, hg_dagger, rnd_dagger")
+    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; env {args.env}, preset {args.preset}, "
+          f"{args.seeds} seeds")
+    for scratch in (False, True):
+        perf, secs, cfg = run(args.env, methods, args.preset, args.seeds, scratch)
+        learner = (f"refit from scratch, {cfg.bc_updates} steps a round" if scratch
+                   else f"warm start, {cfg.bc_updates} steps a round")
+        print(f"{learner} ({secs:.0f} s, compile included):")
+        for j, m in enumerate(methods):
+            rounds = " ".join(f"{x:.2f}" for x in perf[j].mean(axis=0))
+            print(f"  {m:12s} mean success per round: {rounds}  (last: {perf[j, :, -1].mean():.3f} "
+                  f"± {perf[j, :, -1].std():.3f})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
