@@ -210,11 +210,17 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
            "jax_version": jax_versions[0] if len(jax_versions) == 1 else jax_versions,
            "devices": devices, "merged_from": [str(d) for d in run_dirs], "parts": runs}
     (out / "run.json").write_text(json.dumps(run, indent=1))
-    if summaries:
-        summary = {"merged_from": [str(d) for d in run_dirs], "parts": summaries,
-                   "wall_time_s": sum(s["wall_time_s"] for s in summaries),
-                   "compile_time_s": sum(s.get("compile_time_s", 0.0) for s in summaries)}
-        (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    # Times add up per machine only; a part stopped before its summary has none to add.
+    by_device: Dict[str, Dict[str, float]] = {}
+    for sm in summaries:
+        t = by_device.setdefault(sm["device"], {"wall_time_s": 0.0, "compile_time_s": 0.0})
+        t["wall_time_s"] += sm["wall_time_s"]
+        t["compile_time_s"] += sm.get("compile_time_s", 0.0)
+    summary = {"merged_from": [str(d) for d in run_dirs], "parts": summaries, "by_device": by_device,
+               "parts_without_summary": [str(d) for d in run_dirs if not (pathlib.Path(d) / "summary.json").exists()]}
+    if len(by_device) == 1 and not summary["parts_without_summary"]:
+        summary.update(next(iter(by_device.values())))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
     write_all(out, results, presets_used.pop())
     return results
 

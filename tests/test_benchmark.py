@@ -83,6 +83,9 @@ def test_merge_of_runs_made_apart(finished, tmp_path):
     assert run["envs"] == ["pointreach"] and run["merged_from"] == [str(finished)]
     assert run["jax_version"] == load(finished, "bc")["jax_version"]
     assert run["devices"] == [load(finished, "bc")["device"]]
+    summary = json.loads((out / "summary.json").read_text())
+    whole = json.loads((finished / "summary.json").read_text())
+    assert summary["wall_time_s"] == whole["wall_time_s"] and summary["parts_without_summary"] == []
     with pytest.raises(ValueError, match="repeats sessions of an earlier folder"):
         report.merge([finished, finished], tmp_path / "twice")
 
@@ -205,4 +208,9 @@ def test_merge_of_one_env_split_over_runs(finished, tmp_path):
     assert sorted(m for _, m in results) == ["bc", "expert", "rnd_dagger"]
     run = json.loads((out / "run.json").read_text())
     assert run["envs"] == ["pointreach"] and len(run["parts"]) == 2
+    summary = json.loads((out / "summary.json").read_text())  # no part kept its summary
+    assert "wall_time_s" not in summary and summary["parts_without_summary"] == [str(d) for d in parts]
+    cli = tmp_path / "cli"  # the CLI passes the folders as strings
+    assert report.main([str(d) for d in parts] + ["--out", str(cli)]) == 0
+    assert (cli / "table.md").read_text() == (out / "table.md").read_text()
     assert (out / "table.md").read_text() == (finished / "table.md").read_text()
