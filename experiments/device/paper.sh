@@ -7,6 +7,8 @@
 # After each run, and every 30 s while it runs, the run (checkpoints left out) is packed into
 # $OUT/<name>.tgz, as the device returns at most 8 files. BUDGET_S (default 570) bounds the
 # whole call: a run still going at the deadline is stopped, and what it finished comes back.
+# At the end the persistent compilation cache (.xla_cache) comes back as $OUT/xla_cache.tgz
+# when under 40 MB: extract it here and carry .xla_cache next time for a warm-cache run.
 # Merge them here with: python -m experiments.report results/gpu-* --out results/paper-<card>
 set -o pipefail
 start=$(date +%s); budget=${BUDGET_S:-570}
@@ -25,3 +27,8 @@ for envs in ${@:-racecar maze halfcheetah}; do
   kill $snap; wait $snap 2>/dev/null
   pack $name
 done
+if [ -d .xla_cache ]; then
+  tar czf $OUT/xla_cache.tgz .xla_cache
+  size=$(stat -c %s $OUT/xla_cache.tgz)
+  if [ $size -gt 40000000 ]; then echo "paper.sh: compilation cache $size bytes, not returned"; rm $OUT/xla_cache.tgz; fi
+fi
