@@ -39,14 +39,16 @@ def run(env_name, methods, preset, seeds, scratch: bool):
     return perf, time.perf_counter() - t, cfg
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="racecar", choices=presets.ENVS)
     ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
     ap.add_argument("--methods", default="dagger,hg_dagger,rnd_dagger")
     ap.add_argument("--seeds", type=int, default=8)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     methods = args.methods.split(",")
+    if args.seeds < 1:
+        raise SystemExit(f"--seeds: {args.seeds} not allowed; allowed: an int >= 1")
     bad = [m for m in methods if m not in presets.METHODS or m in ("expert", "ensemble_dagger")]
     if bad:
         raise SystemExit(f"--methods: {bad} not allowed; allowed: bc, dagger, lazy_dagger, hg_dagger, rnd_dagger")

@@ -214,3 +214,15 @@ def test_merge_of_one_env_split_over_runs(finished, tmp_path):
     assert report.main([str(d) for d in parts] + ["--out", str(cli)]) == 0
     assert (cli / "table.md").read_text() == (out / "table.md").read_text()
     assert (out / "table.md").read_text() == (finished / "table.md").read_text()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--methods", "rnd_dagger,ensemble_dagger"],
+     "--methods: ['ensemble_dagger'] not allowed; allowed: bc, dagger, lazy_dagger, hg_dagger, rnd_dagger"),
+    (["--seeds", "0"], "--seeds: 0 not allowed; allowed: an int >= 1"),
+])
+def test_refit_ablation_refuses_bad_input(argv, message):
+    from experiments import refit_ablation
+    with pytest.raises(SystemExit) as e:
+        refit_ablation.main(argv)
+    assert str(e.value) == message
