@@ -180,7 +180,7 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
     import json
     import shutil
     out = pathlib.Path(out)
-    results, runs, summaries = {}, [], []
+    results, runs, summaries, without = {}, [], [], []
     for d in map(pathlib.Path, run_dirs):
         part = load_results(d)
         if not part:
@@ -189,9 +189,13 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
         if clash:
             raise ValueError(f"{d} repeats sessions of an earlier folder: {clash}")
         results.update(part)
-        runs.append(json.loads((d / "run.json").read_text()))
+        r = json.loads((d / "run.json").read_text())
+        runs.extend(r.get("parts", [r]))  # a merged folder counts as its parts
         if (d / "summary.json").exists():
             summaries.append(json.loads((d / "summary.json").read_text()))
+            without += summaries[-1].get("parts_without_summary", [])
+        else:
+            without.append(str(d))
         for (env, method) in part:
             dst = out / env / method
             dst.mkdir(parents=True, exist_ok=True)
@@ -211,13 +215,15 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
            "devices": devices, "merged_from": [str(d) for d in run_dirs], "parts": runs}
     (out / "run.json").write_text(json.dumps(run, indent=1))
     # Times add up per machine only; a part stopped before its summary has none to add.
+    # A merged folder's summary brings its parts (and the parts it lacked) along.
+    parts = [p for sm in summaries for p in sm.get("parts", [sm])]
     by_device: Dict[str, Dict[str, float]] = {}
-    for sm in summaries:
+    for sm in parts:
         t = by_device.setdefault(sm["device"], {"wall_time_s": 0.0, "compile_time_s": 0.0})
         t["wall_time_s"] += sm["wall_time_s"]
         t["compile_time_s"] += sm.get("compile_time_s", 0.0)
-    summary = {"merged_from": [str(d) for d in run_dirs], "parts": summaries, "by_device": by_device,
-               "parts_without_summary": [str(d) for d in run_dirs if not (pathlib.Path(d) / "summary.json").exists()]}
+    summary = {"merged_from": [str(d) for d in run_dirs], "parts": parts, "by_device": by_device,
+               "parts_without_summary": without}
     if len(by_device) == 1 and not summary["parts_without_summary"]:
         summary.update(next(iter(by_device.values())))
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -210,6 +210,12 @@ def test_merge_of_one_env_split_over_runs(finished, tmp_path):
     assert run["envs"] == ["pointreach"] and len(run["parts"]) == 2
     summary = json.loads((out / "summary.json").read_text())  # no part kept its summary
     assert "wall_time_s" not in summary and summary["parts_without_summary"] == [str(d) for d in parts]
+    again = tmp_path / "again"  # a merged folder merges again as its parts
+    report.merge([parts[0]], tmp_path / "first")
+    report.merge([tmp_path / "first", parts[1]], again)
+    assert (again / "table.md").read_text() == (out / "table.md").read_text()
+    assert len(json.loads((again / "run.json").read_text())["parts"]) == 2
+    assert json.loads((again / "summary.json").read_text())["parts_without_summary"] == [str(d) for d in parts]
     cli = tmp_path / "cli"  # the CLI passes the folders as strings
     assert report.main([str(d) for d in parts] + ["--out", str(cli)]) == 0
     assert (cli / "table.md").read_text() == (out / "table.md").read_text()
