@@ -180,6 +180,8 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
     import json
     import shutil
     out = pathlib.Path(out)
+    if any(pathlib.Path(d).resolve() == out.resolve() for d in run_dirs):
+        raise ValueError(f"--out {out} is one of the folders to merge; choose another --out")
     results, runs, summaries, without = {}, [], [], []
     for d in map(pathlib.Path, run_dirs):
         part = load_results(d)

@@ -216,6 +216,8 @@ def test_merge_of_one_env_split_over_runs(finished, tmp_path):
     assert (again / "table.md").read_text() == (out / "table.md").read_text()
     assert len(json.loads((again / "run.json").read_text())["parts"]) == 2
     assert json.loads((again / "summary.json").read_text())["parts_without_summary"] == [str(d) for d in parts]
+    with pytest.raises(ValueError, match=r"is one of the folders to merge; choose another --out"):
+        report.merge([again, parts[0]], again)
     cli = tmp_path / "cli"  # the CLI passes the folders as strings
     assert report.main([str(d) for d in parts] + ["--out", str(cli)]) == 0
     assert (cli / "table.md").read_text() == (out / "table.md").read_text()
