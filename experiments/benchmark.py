@@ -191,11 +191,8 @@ class Program:
     it, checkpointed after every iteration."""
 
     def __init__(self, env_name: str, methods: list, args, run: dict):
-        import jax
-        import jax.numpy as jnp
-
         from experiments import checkpoint, presets
-        from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
+        from rnd_dagger_jax import make_session, seed_keys
 
         self.env_name, self.methods, self.args = env_name, methods, args
         self.finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
@@ -203,10 +200,8 @@ class Program:
         if self.done:
             return
         spec = presets.ENV_SPECS[env_name]
-        static, dynamic = presets.env_settings(env_name, methods, args.preset)
-        self.cfg = cfg = SessionConfig(method="any", **static)
-        hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
-        self.hp = jax.tree.map(lambda *x: jnp.stack(x), *hps)
+        self.cfg, self.hp, dynamic = presets.method_batch(env_name, methods, args.preset)
+        cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
         self.configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]})

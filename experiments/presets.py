@@ -223,6 +223,17 @@ PAPER_TABLE6 = {
 }
 
 
+def method_batch(env: str, methods, preset: str):
+    """One compiled session of several methods (``SessionConfig(method="any")``):
+    ``(config, HyperParams stacked over methods, each method's HyperParams kwargs)``."""
+    import jax
+    import jax.numpy as jnp
+    from rnd_dagger_jax import HyperParams, SessionConfig
+    static, dynamic = env_settings(env, methods, preset)
+    hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
+    return SessionConfig(method="any", **static), jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
+
+
 def env_settings(env: str, methods, preset: str):
     """For one compiled session of several methods: the env's static config (the static
     knobs of every method merged: they only matter to the method that reads them) and each

@@ -16,19 +16,16 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from experiments import presets
-from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
+from rnd_dagger_jax import make_session, seed_keys
 
 
 def run(env_name, methods, preset, seeds, scratch: bool):
-    static, dynamic = presets.env_settings(env_name, methods, preset)
-    cfg = SessionConfig(method="any", **static)
+    cfg, hp, _ = presets.method_batch(env_name, methods, preset)
     if scratch:
         cfg = dataclasses.replace(cfg, bc_from_scratch=True, bc_updates=cfg.bc_updates_initial or cfg.bc_updates)
-    hp = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, **dynamic[m]) for m in methods])
     env, expert = presets.ENV_SPECS[env_name].build()
     session = make_session(env, expert, cfg, hp)
     over_seeds = jax.vmap(session.run, in_axes=(None, 0))
