@@ -241,22 +241,25 @@ class Program:
         restored = None
         if ckpt.latest() is not None:
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
-        if restored is None:
-            state, m = self.init(self.hp_in, self.keys_in)
-            iterations = [to_lists_per_method(seeds.unpad(m), methods)]
-            start = 0
-            ckpt.save(0, seeds.unpad(state), iterations)
-        else:
-            start, state, iterations = restored
-            state = seeds.place_state(state)
-        bar.update(start + 1)
-        for i in range(start, cfg.n_iterations):
-            if i + 1 == args.picture_iteration:
-                save_traces(self.session, self.hp, state, methods, self.folder, cfg)
-            state, m = self.step(self.hp_in, state)
-            iterations.append(to_lists_per_method(seeds.unpad(m), methods))
-            ckpt.save(i + 1, seeds.unpad(state), iterations)
-            bar.update(1)
+        try:  # each save is written while the next iteration runs; an interrupt lets it finish
+            if restored is None:
+                state, m = self.init(self.hp_in, self.keys_in)
+                iterations = [to_lists_per_method(seeds.unpad(m), methods)]
+                start = 0
+                ckpt.save(0, seeds.unpad(state), iterations)
+            else:
+                start, state, iterations = restored
+                state = seeds.place_state(state)
+            bar.update(start + 1)
+            for i in range(start, cfg.n_iterations):
+                if i + 1 == args.picture_iteration:
+                    save_traces(self.session, self.hp, state, methods, self.folder, cfg)
+                state, m = self.step(self.hp_in, state)
+                iterations.append(to_lists_per_method(seeds.unpad(m), methods))
+                ckpt.save(i + 1, seeds.unpad(state), iterations)
+                bar.update(1)
+        finally:
+            ckpt.wait()
         bar.close()
         run_s = time.perf_counter() - t0
         wall = run_s + self.compile_s
@@ -265,7 +268,7 @@ class Program:
             res = {"env": self.env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
                    "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
                    "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
-                   "run_time_s": run_s,
+                   "run_time_s": run_s, "checkpoint_wait_s": ckpt.blocked_s,
                    "wall_time_shared_with": methods,
                    "iterations": [it[method] for it in iterations]}
             self.finals[method].parent.mkdir(parents=True, exist_ok=True)
@@ -411,7 +414,8 @@ def main(argv=None) -> int:
                "compile_workers": workers, "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
-                             "compile_time_s": r.get("compile_time_s"), "run_time_s": r.get("run_time_s")}
+                             "compile_time_s": r.get("compile_time_s"), "run_time_s": r.get("run_time_s"),
+                             "checkpoint_wait_s": r.get("checkpoint_wait_s")}
                             for (e, ms), r in by_program.items()]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"done: {len(results)} sessions x {args.seeds} seeds in {total:.0f} s "

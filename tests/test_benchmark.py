@@ -69,6 +69,8 @@ def test_summary_records_times_and_versions(finished):
     m = load(finished, "rnd_dagger")
     assert m["compile_time_s"] == s["programs"][1]["compile_time_s"]
     assert m["wall_time_s"] == pytest.approx(m["compile_time_s"] + m["run_time_s"])
+    assert 0.0 < m["checkpoint_wait_s"] < m["run_time_s"]
+    assert s["programs"][1]["checkpoint_wait_s"] == m["checkpoint_wait_s"]
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
 
 
@@ -234,3 +236,49 @@ def test_refit_ablation_refuses_bad_input(argv, message):
     with pytest.raises(SystemExit) as e:
         refit_ablation.main(argv)
     assert str(e.value) == message
+
+
+def test_checkpoint_stores_used_rows_only_and_restores_bit_for_bit(tmp_path):
+    """A session state whose dataset is partly filled: rows past ``count`` are zeros (what
+    the trimmed save relies on), the step on disk holds rows [0, max count) only, and the
+    restore gives back every leaf of the state exactly, typed keys included."""
+    import jax
+    import numpy as np
+    import orbax.checkpoint as ocp
+    from envs.toy import PointReach, make_expert
+    from rnd_dagger_jax import make_session, seed_keys
+    from rnd_dagger_jax.config import HyperParams, SessionConfig
+    from rnd_dagger_jax import spaces
+
+    env = PointReach("box")
+    cfg = SessionConfig(method="rnd_dagger", action_space=spaces.Box(2), n_envs=4,
+                        samples_per_iteration=30, n_iterations=3, initial_steps=10,
+                        policy_hidden=(16,), bc_updates=5, rnd_updates=5, n_eval_episodes=2,
+                        eval_steps=10, history_length=2, chunk_steps=8)
+    hp = HyperParams.create(min_expert_time=2)
+    session = make_session(env, make_expert(env), cfg, hp)
+    init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
+    step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)))
+    state, _ = init(hp, seed_keys(0, 2))
+    state, _ = step(hp, state)
+    buf = state.buffer
+    count = np.asarray(buf.count)
+    rows, capacity = int(count.max()), buf.obs.shape[1]  # [seeds, C, ...]
+    assert 0 < rows < capacity
+    live = np.arange(capacity)[None, :] < count[:, None]
+    for f in checkpoint.ROW_FIELDS:
+        x = np.asarray(getattr(buf, f))
+        assert not np.any(x[~live]), f  # never written past count
+
+    ck = checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1})
+    ck.save(1, state, [{"iteration": 1}])
+    ck.wait()
+    stored = ck.manager.restore(1, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+    assert np.asarray(stored["buffer"]["obs"]).shape == (2, rows, buf.obs.shape[-1])
+    it, back, metrics = ck.restore(jax.eval_shape(lambda s: s, state))
+    assert (it, metrics) == (1, [{"iteration": 1}])
+    plain = lambda t: jax.tree.map(
+        lambda x: jax.random.key_data(x) if checkpoint._is_key(x) else x, t)
+    for a, b in zip(jax.tree.leaves(plain(state)), jax.tree.leaves(plain(back))):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
