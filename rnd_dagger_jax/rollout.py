@@ -76,6 +76,8 @@ class Frame(NamedTuple):
     done: jax.Array  # bool: the episode ended on this frame
     episode: jax.Array  # int32 episode id of the frame
     t: jax.Array  # int32 frame within the episode
+    success: jax.Array  # bool: the episode ended on this frame, successfully
+    measures: gates.Measures  # what the gate saw (zeros for measures the method does not use)
 
 
 def select(pred: jax.Array, on_true, on_false):
@@ -161,6 +163,8 @@ class Rollout:
         action = jnp.where(expert[:, None], a_exp, a_pi)
         next_state = self.step_batch(state, action)
         done = next_state.done > 0.5
+        success = done & (next_state.info["success"] > 0.5) if "success" in next_state.info \
+            else jnp.zeros((n,), bool)
         next_state = select(done, reset_pool, next_state)
         gate = select(done, gates.init_gate((n,)), gate)
         history = rnd.history_push(carry.history, next_state.obs, done)
@@ -170,7 +174,7 @@ class Rollout:
         finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,
                       jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
-                      expert, done, carry.episode, carry.t)
+                      expert, done, carry.episode, carry.t, success, measures)
         n_expert = jnp.sum(expert.astype(jnp.int32))
         inc = Counters(
             context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),

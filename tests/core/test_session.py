@@ -235,6 +235,13 @@ def test_trace_replays_the_next_collection_round_without_history():
     steps = int(np.searchsorted(labelled, T)) + 1  # frames until T labels
     assert steps <= 32 and int(m.collection_steps) == steps
     assert int(m.expert_frames) == int(labelled[steps - 1])
+    # the frames carry what the gate saw: an RND alarm hands the frame to the expert
+    err, expert = np.asarray(frames.measures.rnd_error), np.asarray(frames.expert)
+    alarm = err > float(state.thresholds.lam)
+    assert alarm.any() and expert[alarm].all() and (~alarm & ~expert).any()
+    assert not np.asarray(frames.measures.risk).any()  # RND-DAgger's session reads no risk
+    success, done = np.asarray(frames.success), np.asarray(frames.done)
+    assert success.any() and not (success & ~done).any()
 
 
 def test_first_fit_has_its_own_update_count():

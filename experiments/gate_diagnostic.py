@@ -1,0 +1,166 @@
+"""Does RND-DAgger's alarm fire where the learner fails? A check of the OOD measure.
+
+    python -m experiments.gate_diagnostic --env racecar --preset quick --seeds 8
+
+RND-DAgger asks for the expert only where the RND error on the history window exceeds
+lambda. Its dataset can fix only the failures that such an alarm precedes. This runs the
+preset's session for ``--methods`` (one compiled ``method="any"`` program, the seeds
+vmapped), then lets each learner (after round 0 and after the last round) drive alone
+(no expert) on the preset's collection envs for ``--frames`` frames, with every measure
+computed on every frame, and reports per learner, as the mean over seeds:
+
+- ``alarm``: the fraction of frames with RND error > lambda (the learner's own lambda);
+- ``fail``: failed episodes per 1,000 frames (an episode that ended without success);
+- ``fail recall``: the fraction of failed episodes with an alarm among their last
+  ``--before`` frames (what RND-DAgger could have handed to the expert);
+- ``risk recall``: P(alarm | risk > 1), the frames the simulated human of HG-DAgger would
+  take over; ``calm alarm``: P(alarm | risk <= 1);
+- ``AUC``: how well the RND error ranks risky frames above calm ones (0.5: not at all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import presets
+from rnd_dagger_jax import make_session, seed_keys
+from rnd_dagger_jax.config import ANY, METHODS
+from rnd_dagger_jax.rollout import Learner
+
+EXIT_BAD_INPUT = 2
+ENVS = ("racecar", "maze")  # the envs with a risk signal (HG-DAgger's simulated human)
+LEARNING = ("dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="racecar")
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--methods", default="rnd_dagger,hg_dagger,dagger")
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=2000, help="frames each learner drives alone")
+    ap.add_argument("--before", type=int, default=40, help="frames before a failure that count")
+    ap.add_argument("--out", type=pathlib.Path, default=None, help="write the numbers as JSON here")
+    args = ap.parse_args(argv)
+    if args.env not in ENVS:
+        raise ValueError(f"--env: {args.env!r} not allowed; allowed: {', '.join(ENVS)}")
+    if args.preset not in ("tiny", "quick", "paper"):
+        raise ValueError(f"--preset: {args.preset!r} not allowed; allowed: tiny, quick, paper")
+    args.methods = args.methods.split(",")
+    bad = [m for m in args.methods if m not in LEARNING]
+    if bad or not args.methods:
+        raise ValueError(f"--methods: {', '.join(bad) or 'none given'} not allowed; allowed: {', '.join(LEARNING)}")
+    for name in ("seeds", "frames", "before"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name} {getattr(args, name)}: allowed values are integers >= 1")
+    return args
+
+
+def episode_stats(frames: dict, before: int) -> dict:
+    """Numbers of one learner on one seed from its frames (``[T, B]`` arrays): ``alarm``,
+    ``done``, ``success``, ``risk``, ``error`` (RND error / lambda)."""
+    alarm, done, success = frames["alarm"], frames["done"], frames["success"]
+    risky = frames["risk"] > 1.0
+    n_frames = alarm.size
+    failed_ends, caught = 0, 0
+    for b in range(alarm.shape[1]):
+        start = 0
+        for t in np.flatnonzero(done[:, b]):
+            if not success[t, b]:
+                failed_ends += 1
+                caught += bool(alarm[max(start, t - before + 1): t + 1, b].any())
+            start = t + 1
+    return {
+        "alarm": float(alarm.mean()),
+        "fail_per_1000": 1000.0 * failed_ends / n_frames,
+        "failed_episodes": failed_ends,
+        "fail_recall": caught / failed_ends if failed_ends else float("nan"),
+        "risk_recall": float(alarm[risky].mean()) if risky.any() else float("nan"),
+        "calm_alarm": float(alarm[~risky].mean()) if (~risky).any() else float("nan"),
+        "risky_frames": float(risky.mean()),
+        "auc": auc(frames["error"][risky], frames["error"][~risky]),
+    }
+
+
+def auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """P(a positive scores above a negative), ties counted half (Mann-Whitney)."""
+    if pos.size == 0 or neg.size == 0:
+        return float("nan")
+    scores = np.concatenate([pos, neg])
+    _, inverse, counts = np.unique(scores, return_inverse=True, return_counts=True)
+    last = np.cumsum(counts)
+    ranks = ((last - counts + 1 + last) / 2.0)[inverse]  # tied scores share their mean rank
+    return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2) / (pos.size * neg.size))
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg, hp, _ = presets.method_batch(args.env, args.methods, args.preset)
+    env, expert = presets.ENV_SPECS[args.env].build()
+    session = make_session(env, expert, cfg, hp)
+    ro = session.rollout
+    n_chunks = -(-args.frames // cfg.chunk_steps)
+    bc_index = METHODS.index("bc")
+
+    def alone(hp_m, s):
+        """The learner of state ``s`` drives alone; every measure on every frame."""
+        learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+        f = ro.trace(ANY, hp_m.replace(method=jnp.int32(bc_index)), learner, 1.0, s.carry, n_chunks)
+        return {"alarm": f.measures.rnd_error > s.thresholds.lam, "done": f.done, "success": f.success,
+                "risk": f.measures.risk, "error": f.measures.rnd_error / s.thresholds.lam}
+
+    over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))  # then over methods: [methods, seeds, ...]
+    init = jax.jit(jax.vmap(over_seeds(session.init), in_axes=(0, None)))
+    step = jax.jit(jax.vmap(over_seeds(session.iterate), in_axes=(0, 0)))
+    drive = jax.jit(jax.vmap(over_seeds(alone), in_axes=(0, 0)))
+
+    t0 = time.perf_counter()
+    state, m0 = init(hp, seed_keys(0, args.seeds))
+    results = {"env": args.env, "preset": args.preset, "seeds": args.seeds, "frames": n_chunks * cfg.chunk_steps,
+               "envs": cfg.n_envs, "before": args.before, "jax_version": jax.__version__,
+               "device": jax.devices()[0].device_kind, "learners": {}}
+    rounds = {0: (state, m0)}
+    for _ in range(cfg.n_iterations):
+        state, m = step(hp, state)
+    rounds[cfg.n_iterations] = (state, m)
+    for k, (s, m) in rounds.items():
+        frames = jax.tree.map(np.asarray, drive(hp, s))  # [methods, seeds, T, B]
+        perf = np.asarray(m.task_performance)
+        for j, method in enumerate(args.methods):
+            per_seed = [episode_stats({n: v[j, i] for n, v in frames.items()}, args.before)
+                        for i in range(args.seeds)]
+            mean = {n: float(np.nanmean([p[n] for p in per_seed])) for n in per_seed[0]}
+            mean["task_performance"] = float(perf[j].mean())
+            results["learners"][f"{method}@{k}"] = mean
+    results["wall_time_s"] = time.perf_counter() - t0
+
+    print(f"jax {jax.__version__} on {results['device']}; {args.env} preset {args.preset}, {args.seeds} seeds; "
+          f"each learner drives alone {results['frames']} frames x {cfg.n_envs} envs; "
+          f"{results['wall_time_s']:.0f} s")
+    print("| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
+          f"(alarm in last {args.before}) | risk recall | calm alarm | risky frames | AUC |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, r in results["learners"].items():
+        print(f"| {name} | {r['task_performance']:.3f} | {r['alarm']:.3f} | {r['fail_per_1000']:.2f} | "
+              f"{r['fail_recall']:.2f} | {r['risk_recall']:.3f} | {r['calm_alarm']:.3f} | "
+              f"{r['risky_frames']:.3f} | {r['auc']:.2f} |")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

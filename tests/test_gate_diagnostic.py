@@ -1,0 +1,53 @@
+"""experiments.gate_diagnostic: its numbers on hand-made frames, and its bad-input messages."""
+
+import numpy as np
+import pytest
+
+from experiments import gate_diagnostic as gd
+
+
+def test_auc_is_the_mann_whitney_probability():
+    assert gd.auc(np.array([3.0, 4.0]), np.array([1.0, 2.0])) == 1.0
+    assert gd.auc(np.array([1.0]), np.array([2.0])) == 0.0
+    assert gd.auc(np.array([1.0, 1.0]), np.array([1.0, 1.0])) == 0.5  # all tied
+    # pairs (2,1) (2,0) (1,0) win, (1,1) ties: 3.5 / 4
+    assert gd.auc(np.array([2.0, 1.0]), np.array([1.0, 0.0])) == 0.875
+    assert np.isnan(gd.auc(np.array([]), np.array([1.0])))
+
+
+def test_episode_stats_count_failures_and_the_alarms_before_them():
+    T, B = 10, 2
+    z = np.zeros((T, B), bool)
+    done, success, alarm = z.copy(), z.copy(), z.copy()
+    done[3, 0] = True  # env 0: a failure at frame 3, alarm at frame 0 (4 frames before: too early)
+    alarm[0, 0] = True
+    done[9, 0] = True  # env 0: a failure at frame 9, alarm at frame 8 (caught)
+    alarm[8, 0] = True
+    done[5, 1] = success[5, 1] = True  # env 1: a success, then a failure at 9 with no alarm
+    done[9, 1] = True
+    risk = np.zeros((T, B))
+    risk[8, 0] = risk[2, 1] = 2.0  # two risky frames, one alarmed
+    error = np.where(alarm, 2.0, 0.5)
+    s = gd.episode_stats({"alarm": alarm, "done": done, "success": success, "risk": risk,
+                          "error": error}, before=3)
+    assert s["failed_episodes"] == 3
+    assert s["fail_per_1000"] == pytest.approx(1000 * 3 / 20)
+    assert s["fail_recall"] == pytest.approx(1 / 3)
+    assert s["alarm"] == pytest.approx(2 / 20)
+    assert s["risk_recall"] == pytest.approx(0.5)
+    assert s["calm_alarm"] == pytest.approx(1 / 18)
+    assert s["risky_frames"] == pytest.approx(0.1)
+    # risky errors {2.0, 0.5} against 17 calm 0.5 and one calm 2.0
+    assert s["auc"] == pytest.approx((17 * 1.0 + 0.5 + 0.5 * 17 + 0) / (2 * 18))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--env", "halfcheetah"], "--env: 'halfcheetah' not allowed; allowed: racecar, maze"),
+    (["--preset", "huge"], "--preset: 'huge' not allowed; allowed: tiny, quick, paper"),
+    (["--methods", "rnd_dagger,bc"], "--methods: bc not allowed; allowed: dagger, lazy_dagger, hg_dagger, rnd_dagger"),
+    (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+    (["--frames", "-5"], "--frames -5: allowed values are integers >= 1"),
+])
+def test_bad_input_exits_2_with_a_message(argv, message, capsys):
+    assert gd.main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"error: {message}"
