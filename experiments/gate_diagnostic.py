@@ -13,8 +13,11 @@ computed on every frame, and reports per learner, as the mean over seeds:
 - ``fail``: failed episodes per 1,000 frames (an episode that ended without success);
 - ``fail recall``: the fraction of failed episodes with an alarm among their last
   ``--before`` frames (what RND-DAgger could have handed to the expert);
-- ``risk recall``: P(alarm | risk > 1), the frames the simulated human of HG-DAgger would
-  take over; ``calm alarm``: P(alarm | risk <= 1);
+- ``onset recall``: the fraction of risk onsets (a frame with risk > 1 after one at or
+  under 1, in the same episode) with an alarm among the ``--before`` frames up to it: an
+  early warning, before the simulated human of HG-DAgger would react;
+- ``risk recall``: P(alarm | risk > 1), the frames that human would take over;
+  ``calm alarm``: P(alarm | risk <= 1); ``precision``: P(risk > 1 | alarm);
 - ``AUC``: how well the RND error ranks risky frames above calm ones (0.5: not at all).
 """
 
@@ -70,7 +73,7 @@ def episode_stats(frames: dict, before: int) -> dict:
     alarm, done, success = frames["alarm"], frames["done"], frames["success"]
     risky = frames["risk"] > 1.0
     n_frames = alarm.size
-    failed_ends, caught = 0, 0
+    failed_ends, caught, onsets, warned = 0, 0, 0, 0
     for b in range(alarm.shape[1]):
         start = 0
         for t in np.flatnonzero(done[:, b]):
@@ -78,12 +81,23 @@ def episode_stats(frames: dict, before: int) -> dict:
                 failed_ends += 1
                 caught += bool(alarm[max(start, t - before + 1): t + 1, b].any())
             start = t + 1
+        # a risk onset: a risky frame after a calm one of the same episode
+        new_episode = np.r_[True, done[:-1, b]]
+        for t in np.flatnonzero(risky[:, b] & ~new_episode & ~np.r_[False, risky[:-1, b]]):
+            first = t
+            while first > 0 and not new_episode[first] and t - first < before - 1:
+                first -= 1
+            onsets += 1
+            warned += bool(alarm[first: t + 1, b].any())
     return {
         "alarm": float(alarm.mean()),
         "fail_per_1000": 1000.0 * failed_ends / n_frames,
         "failed_episodes": failed_ends,
         "fail_recall": caught / failed_ends if failed_ends else float("nan"),
+        "risk_onsets": onsets,
+        "onset_recall": warned / onsets if onsets else float("nan"),
         "risk_recall": float(alarm[risky].mean()) if risky.any() else float("nan"),
+        "alarm_precision": float(risky[alarm].mean()) if alarm.any() else float("nan"),
         "calm_alarm": float(alarm[~risky].mean()) if (~risky).any() else float("nan"),
         "risky_frames": float(risky.mean()),
         "auc": auc(frames["error"][risky], frames["error"][~risky]),
@@ -149,13 +163,13 @@ def main(argv=None) -> int:
     print(f"jax {jax.__version__} on {results['device']}; {args.env} preset {args.preset}, {args.seeds} seeds; "
           f"each learner drives alone {results['frames']} frames x {cfg.n_envs} envs; "
           f"{results['wall_time_s']:.0f} s")
-    print("| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
-          f"(alarm in last {args.before}) | risk recall | calm alarm | risky frames | AUC |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
+          f"| onset recall | risk recall | calm alarm | precision | risky frames | AUC |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, r in results["learners"].items():
         print(f"| {name} | {r['task_performance']:.3f} | {r['alarm']:.3f} | {r['fail_per_1000']:.2f} | "
-              f"{r['fail_recall']:.2f} | {r['risk_recall']:.3f} | {r['calm_alarm']:.3f} | "
-              f"{r['risky_frames']:.3f} | {r['auc']:.2f} |")
+              f"{r['fail_recall']:.2f} | {r['onset_recall']:.2f} | {r['risk_recall']:.3f} | "
+              f"{r['calm_alarm']:.3f} | {r['alarm_precision']:.2f} | {r['risky_frames']:.3f} | {r['auc']:.2f} |")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=1))

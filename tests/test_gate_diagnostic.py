@@ -35,10 +35,25 @@ def test_episode_stats_count_failures_and_the_alarms_before_them():
     assert s["fail_recall"] == pytest.approx(1 / 3)
     assert s["alarm"] == pytest.approx(2 / 20)
     assert s["risk_recall"] == pytest.approx(0.5)
+    assert (s["risk_onsets"], s["onset_recall"], s["alarm_precision"]) == (2, 0.5, 0.5)
     assert s["calm_alarm"] == pytest.approx(1 / 18)
     assert s["risky_frames"] == pytest.approx(0.1)
     # risky errors {2.0, 0.5} against 17 calm 0.5 and one calm 2.0
     assert s["auc"] == pytest.approx((17 * 1.0 + 0.5 + 0.5 * 17 + 0) / (2 * 18))
+
+
+def test_a_risk_onset_is_warned_only_by_an_alarm_of_its_episode_within_the_window():
+    T = 12
+    col = lambda *on: np.isin(np.arange(T), on)[:, None]
+    done = col(4)  # episode 0: frames 0-4, episode 1: frames 5-11
+    risk = np.where(col(5, 6, 10), 2.0, 0.0)  # 5: an episode's first frame, not an onset; 10: one
+    base = {"done": done, "success": np.zeros((T, 1), bool), "risk": risk, "error": np.zeros((T, 1))}
+    stats = lambda alarm, before: gd.episode_stats({**base, "alarm": col(*alarm)}, before)
+    assert stats([], 3)["risk_onsets"] == 1
+    assert stats([8], 3)["onset_recall"] == 1.0  # frames 8-10 count
+    assert stats([7], 3)["onset_recall"] == 0.0  # too early
+    assert stats([3], 20)["onset_recall"] == 0.0  # the previous episode's alarm does not count
+    assert stats([5], 20)["onset_recall"] == 1.0
 
 
 @pytest.mark.parametrize("argv, message", [
