@@ -1,0 +1,111 @@
+"""Where one benchmark round's time goes: collection, learning, evaluation.
+
+    python -m experiments.profile_iteration --env racecar --preset quick
+
+Builds the benchmark's program for ``--methods`` (one ``method="any"`` session over methods
+and ``--seeds`` seeds, as ``experiments.benchmark`` does), runs ``init``, then times, each
+compiled on its own and run twice (the second run is the figure):
+- ``iterate``: one whole round (collect T samples, refit BC and RND, thresholds, evaluate);
+- ``collect``: the round's collection alone (each lane's quota as ``iterate`` sets it);
+- ``evaluate``: the evaluation of the current learners alone.
+Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import presets
+from rnd_dagger_jax import gates, make_session, seed_keys
+from rnd_dagger_jax.config import ANY
+from rnd_dagger_jax.rollout import Learner
+
+EXIT_BAD_INPUT = 2
+SINGLE = ("bc", "dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="racecar")
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--methods", default=",".join(SINGLE))
+    ap.add_argument("--seeds", type=int, default=8)
+    args = ap.parse_args(argv)
+    envs = presets.ENVS + presets.TEST_ENVS
+    if args.env not in envs:
+        raise ValueError(f"--env: {args.env!r} not allowed; allowed: {', '.join(envs)}")
+    if args.preset not in presets.PRESETS:
+        raise ValueError(f"--preset: {args.preset!r} not allowed; allowed: {', '.join(presets.PRESETS)}")
+    args.methods = args.methods.split(",")
+    groups = presets.method_groups(args.methods)
+    bad = [m for m in args.methods if m not in presets.METHODS or m == "expert"]
+    if bad or len(groups) != 1:
+        raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
+                         f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program)")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds {args.seeds}: allowed values are integers >= 1")
+    return args
+
+
+def timed(f, *a):
+    """``(output, first call s, second call s)``; the first call includes compilation."""
+    t = time.perf_counter()
+    jax.block_until_ready(f(*a))
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    out = jax.block_until_ready(f(*a))
+    return out, first, time.perf_counter() - t
+
+
+def main(argv=None) -> int:
+    try:
+        args = parse_args(argv)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    cfg, hp, _ = presets.method_batch(args.env, args.methods, args.preset)
+    env, expert = presets.ENV_SPECS[args.env].build()
+    session = make_session(env, expert, cfg, hp)
+    ro = session.rollout
+
+    def learner(s):
+        return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+
+    def collect(hp_m, s):  # the collection of ``iterate``, alone
+        beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
+        quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
+        return ro.collect(ANY, hp_m, learner(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
+
+    def evaluate(hp_m, s):
+        return ro.evaluate(ro.policy_act_fn(learner(s), ANY, hp_m), s.key)
+
+    both = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
+    init = jax.jit(jax.vmap(jax.vmap(session.init, in_axes=(None, 0)), in_axes=(0, None)))
+    (state, _), init_first, init_s = timed(init, hp, seed_keys(0, args.seeds))
+    rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
+    _, *rows["iterate (one round)"] = timed(both(session.iterate), hp, state)
+    steps, *rows["collect"] = timed(both(collect), hp, state)
+    _, *rows["evaluate"] = timed(both(evaluate), hp, state)
+    learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
+
+    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
+          f"methods {','.join(args.methods)}, {args.seeds} seeds; collection frames per lane "
+          f"(method x seed, max): {int(np.max(steps))}")
+    print("| phase | first call, compile included (s) | run (s) | share of the round |")
+    print("|---|---:|---:|---:|")
+    it = rows["iterate (one round)"][1]
+    for name, (first, run) in rows.items():
+        share = f"{run / it:.0%}" if name in ("collect", "evaluate", "iterate (one round)") else ""
+        print(f"| {name} | {first:.1f} | {run:.2f} | {share} |")
+    print(f"| learning (iterate - collect - evaluate) | | {learn:.2f} | {learn / it:.0%} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""experiments.profile_iteration: a run on the toy env's tiny preset, and bad input."""
+
+import re
+
+import pytest
+
+from experiments import profile_iteration as prof
+
+
+def test_tiny_run_prints_every_phase(capsys):
+    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
+                      "--seeds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds" in out
+    frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
+    # T = 40 samples on 4 envs: at least 10 frames; RND-DAgger labels only the expert's, so
+    # it may need more, up to the step cap (100 x ceil(T / B))
+    assert 10 <= frames <= 1000
+    for phase in ("init (D0, first fit, evaluation)", "iterate (one round)", "collect", "evaluate",
+                  "learning (iterate - collect - evaluate)"):
+        assert f"| {phase} |" in out, phase
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--env", "mars"], "--env: 'mars' not allowed; allowed: racecar, maze, halfcheetah, pointreach"),
+    (["--preset", "huge"], "--preset: 'huge' not allowed; allowed: quick, paper, tiny"),
+    (["--methods", "dagger,ensemble_dagger"], "--methods: dagger,ensemble_dagger not allowed; allowed: any of "
+     "bc, dagger, lazy_dagger, hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
+    (["--methods", "expert"], "--methods: expert not allowed; allowed: any of bc, dagger, lazy_dagger, "
+     "hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
+    (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+])
+def test_bad_input_exits_2_with_a_message(argv, message, capsys):
+    assert prof.main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"error: {message}"
