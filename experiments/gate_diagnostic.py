@@ -34,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import presets
-from rnd_dagger_jax import make_session, seed_keys
+from rnd_dagger_jax import seed_keys
 from rnd_dagger_jax.config import ANY, METHODS
-from rnd_dagger_jax.rollout import Learner
+from rnd_dagger_jax.session import learner_of
 
 EXIT_BAD_INPUT = 2
 ENVS = ("racecar", "maze")  # the envs with a risk signal (HG-DAgger's simulated human)
@@ -121,17 +121,14 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    cfg, hp, _ = presets.method_batch(args.env, args.methods, args.preset)
-    env, expert = presets.ENV_SPECS[args.env].build()
-    session = make_session(env, expert, cfg, hp)
+    cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
     ro = session.rollout
     n_chunks = -(-args.frames // cfg.chunk_steps)
     bc_index = METHODS.index("bc")
 
     def alone(hp_m, s):
         """The learner of state ``s`` drives alone; every measure on every frame."""
-        learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
-        f = ro.trace(ANY, hp_m.replace(method=jnp.int32(bc_index)), learner, 1.0, s.carry, n_chunks)
+        f = ro.trace(ANY, hp_m.replace(method=jnp.int32(bc_index)), learner_of(s), 1.0, s.carry, n_chunks)
         return {"alarm": f.measures.rnd_error > s.thresholds.lam, "done": f.done, "success": f.success,
                 "risk": f.measures.risk, "error": f.measures.rnd_error / s.thresholds.lam}
 

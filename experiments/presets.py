@@ -234,6 +234,14 @@ def method_batch(env: str, methods, preset: str):
     return SessionConfig(method="any", **static), jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
 
 
+def method_session(env: str, methods, preset: str):
+    """``method_batch`` and the session built on it: ``(config, HyperParams, session)``."""
+    from rnd_dagger_jax import make_session
+    cfg, hp, _ = method_batch(env, methods, preset)
+    env_, expert = ENV_SPECS[env].build()
+    return cfg, hp, make_session(env_, expert, cfg, hp)
+
+
 def env_settings(env: str, methods, preset: str):
     """For one compiled session of several methods: the env's static config (the static
     knobs of every method merged: they only matter to the method that reads them) and each

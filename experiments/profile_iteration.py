@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import presets
-from rnd_dagger_jax import gates, make_session, seed_keys
+from rnd_dagger_jax import gates, seed_keys
 from rnd_dagger_jax.config import ANY
-from rnd_dagger_jax.rollout import Learner
+from rnd_dagger_jax.session import learner_of
 
 EXIT_BAD_INPUT = 2
 SINGLE = ("bc", "dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
@@ -69,21 +69,16 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    cfg, hp, _ = presets.method_batch(args.env, args.methods, args.preset)
-    env, expert = presets.ENV_SPECS[args.env].build()
-    session = make_session(env, expert, cfg, hp)
+    cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
     ro = session.rollout
-
-    def learner(s):
-        return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
 
     def collect(hp_m, s):  # the collection of ``iterate``, alone
         beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
         quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        return ro.collect(ANY, hp_m, learner(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
+        return ro.collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
 
     def evaluate(hp_m, s):
-        return ro.evaluate(ro.policy_act_fn(learner(s), ANY, hp_m), s.key)
+        return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
 
     both = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
     init = jax.jit(jax.vmap(jax.vmap(session.init, in_axes=(None, 0)), in_axes=(0, None)))

@@ -112,6 +112,11 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
     return obs_dim
 
 
+def learner_of(s: SessionState) -> Learner:
+    """What a rollout frame needs of a session state's learner."""
+    return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+
+
 def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperParams] = None) -> Session:
     """Build the session's pure functions. ``hp``, if given, is validated now too."""
     obs_dim = validate(cfg, hp, env, expert)
@@ -123,9 +128,6 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     ro = Rollout(env, expert, cfg, policy_net, rnd_target, rnd_predictor)
     rnd_in = (cfg.history_length + 1) * obs_dim
     rnd_stats = lambda stats: normalize.tile(stats, cfg.history_length + 1)
-
-    def learner_of(s: SessionState) -> Learner:
-        return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
 
     def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
         valid = buffer_lib.valid(buf)
