@@ -23,7 +23,6 @@ computed on every frame, and reports per learner, as the mean over seeds:
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import sys
@@ -33,37 +32,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import presets
+from experiments import cli, presets
 from rnd_dagger_jax import seed_keys
 from rnd_dagger_jax.config import ANY, METHODS
 from rnd_dagger_jax.session import learner_of
 
-EXIT_BAD_INPUT = 2
 ENVS = ("racecar", "maze")  # the envs with a risk signal (HG-DAgger's simulated human)
 LEARNING = ("dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="racecar")
-    ap.add_argument("--preset", default="quick")
+    ap = cli.parser(__doc__, seeds=8)
     ap.add_argument("--methods", default="rnd_dagger,hg_dagger,dagger")
-    ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--frames", type=int, default=2000, help="frames each learner drives alone")
     ap.add_argument("--before", type=int, default=40, help="frames before a failure that count")
     ap.add_argument("--out", type=pathlib.Path, default=None, help="write the numbers as JSON here")
     args = ap.parse_args(argv)
-    if args.env not in ENVS:
-        raise ValueError(f"--env: {args.env!r} not allowed; allowed: {', '.join(ENVS)}")
-    if args.preset not in ("tiny", "quick", "paper"):
-        raise ValueError(f"--preset: {args.preset!r} not allowed; allowed: tiny, quick, paper")
+    cli.check_choice("--env", args.env, ENVS)
+    cli.check_choice("--preset", args.preset, ("tiny", "quick", "paper"))
     args.methods = args.methods.split(",")
     bad = [m for m in args.methods if m not in LEARNING]
     if bad or not args.methods:
         raise ValueError(f"--methods: {', '.join(bad) or 'none given'} not allowed; allowed: {', '.join(LEARNING)}")
     for name in ("seeds", "frames", "before"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name} {getattr(args, name)}: allowed values are integers >= 1")
+        cli.check_positive(f"--{name}", getattr(args, name))
     return args
 
 
@@ -116,11 +108,10 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
 
 
 def main(argv=None) -> int:
-    try:
-        args = parse_args(argv)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    return cli.main(parse_args, diagnose, argv)
+
+
+def diagnose(args) -> int:
     cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
     ro = session.rollout
     n_chunks = -(-args.frames // cfg.chunk_steps)

@@ -11,7 +11,6 @@ over seeds).
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
@@ -19,41 +18,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import presets
+from experiments import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
-EXIT_BAD_INPUT = 2
-
-
 def parse_args(argv):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="racecar")
-    ap.add_argument("--preset", default="quick")
+    ap = cli.parser(__doc__, seeds=16)
     ap.add_argument("--factors", default="2,3,4,6")
-    ap.add_argument("--seeds", type=int, default=16)
     args = ap.parse_args(argv)
-    envs = presets.ENVS + presets.TEST_ENVS
-    if args.env not in envs:
-        raise ValueError(f"--env: {args.env!r} not allowed; allowed: {', '.join(envs)}")
-    if args.preset not in presets.PRESETS:
-        raise ValueError(f"--preset: {args.preset!r} not allowed; allowed: {', '.join(presets.PRESETS)}")
+    cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
+    cli.check_choice("--preset", args.preset, presets.PRESETS)
     try:
         args.factors = [float(f) for f in args.factors.split(",")]
     except ValueError:
         args.factors = []
     if not args.factors or min(args.factors) <= 0:
-        raise ValueError(f"--factors: allowed values are comma-separated numbers > 0")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds {args.seeds}: allowed values are integers >= 1")
+        raise ValueError("--factors: allowed values are comma-separated numbers > 0")
+    cli.check_positive("--seeds", args.seeds)
     return args
 
 
 def main(argv=None) -> int:
-    try:
-        args = parse_args(argv)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    return cli.main(parse_args, sweep, argv)
+
+
+def sweep(args) -> int:
     static, dynamic = presets.env_settings(args.env, ["rnd_dagger"], args.preset)
     cfg = SessionConfig(method="any", **static)
     hps = [HyperParams.create(method="rnd_dagger", **{**dynamic["rnd_dagger"], "lambda_factor": f})

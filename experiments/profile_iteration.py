@@ -13,7 +13,6 @@ Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
@@ -21,35 +20,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import presets
+from experiments import cli, presets
 from rnd_dagger_jax import gates, seed_keys
 from rnd_dagger_jax.config import ANY
 from rnd_dagger_jax.session import learner_of
 
-EXIT_BAD_INPUT = 2
 SINGLE = ("bc", "dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
 
 
 def parse_args(argv):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="racecar")
-    ap.add_argument("--preset", default="quick")
+    ap = cli.parser(__doc__, seeds=8)
     ap.add_argument("--methods", default=",".join(SINGLE))
-    ap.add_argument("--seeds", type=int, default=8)
     args = ap.parse_args(argv)
-    envs = presets.ENVS + presets.TEST_ENVS
-    if args.env not in envs:
-        raise ValueError(f"--env: {args.env!r} not allowed; allowed: {', '.join(envs)}")
-    if args.preset not in presets.PRESETS:
-        raise ValueError(f"--preset: {args.preset!r} not allowed; allowed: {', '.join(presets.PRESETS)}")
+    cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
+    cli.check_choice("--preset", args.preset, presets.PRESETS)
     args.methods = args.methods.split(",")
     groups = presets.method_groups(args.methods)
     bad = [m for m in args.methods if m not in presets.METHODS or m == "expert"]
     if bad or len(groups) != 1:
         raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
                          f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program)")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds {args.seeds}: allowed values are integers >= 1")
+    cli.check_positive("--seeds", args.seeds)
     return args
 
 
@@ -64,11 +55,10 @@ def timed(f, *a):
 
 
 def main(argv=None) -> int:
-    try:
-        args = parse_args(argv)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    return cli.main(parse_args, profile, argv)
+
+
+def profile(args) -> int:
     cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
     ro = session.rollout
 
