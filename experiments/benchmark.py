@@ -147,41 +147,68 @@ def _config_record(cfg, hp_kwargs: dict) -> dict:
     return rec
 
 
-def run_expert(env_name: str, args, bar_factory) -> dict:
-    """The expert-only reference row: the expert's task performance, nothing collected."""
-    import jax
-    import numpy as np
+class ExpertRow:
+    """The expert-only reference row: the expert's task performance at every iteration
+    (fresh episodes each time, nothing collected), all iterations and seeds in one vmapped
+    evaluation. ``compile`` and ``run`` as ``Program``'s."""
 
-    from experiments import presets
-    from rnd_dagger_jax import SessionConfig, make_session, seed_keys
+    def __init__(self, env_name: str, args):
+        from experiments import presets
+        from rnd_dagger_jax import SessionConfig, make_session, seed_keys
 
-    folder = args.out / env_name / "expert"
-    final = folder / "metrics.json"
-    if final.exists():
-        return json.loads(final.read_text())
-    folder.mkdir(parents=True, exist_ok=True)
-    spec = presets.ENV_SPECS[env_name]
-    static, _ = presets.method_settings(env_name, "bc", args.preset)
-    cfg = SessionConfig(method="bc", **static)
-    env, expert = spec.build()
-    session = make_session(env, expert, cfg)
-    keys = seed_keys(0, args.seeds)
-    t0 = time.perf_counter()
-    bar = bar_factory(f"{env_name}/expert", cfg.n_iterations + 1)
-    evaluate = jax.jit(jax.vmap(session.evaluate_expert))
-    iterations = []
-    for i in range(cfg.n_iterations + 1):
-        perf = np.asarray(evaluate(jax.vmap(lambda k: jax.random.fold_in(k, i))(keys)))
+        self.env_name, self.args, self.methods = env_name, args, ["expert"]
+        self.final = args.out / env_name / "expert" / "metrics.json"
+        self.done = self.final.exists()
+        if self.done:
+            return
+        static, _ = presets.method_settings(env_name, "bc", args.preset)
+        self.cfg = SessionConfig(method="bc", **static)
+        env, expert = presets.ENV_SPECS[env_name].build()
+        self.session = make_session(env, expert, self.cfg)
+        keys = seed_keys(0, args.seeds)
+        # iteration i's episodes: the seed's key folded with i
+        self.keys = jax_fold_iterations(keys, self.cfg.n_iterations + 1)  # [K+1, seeds]
+        self.compile_s = None
+
+    def compile(self) -> "ExpertRow":
+        import jax
+        t0 = time.perf_counter()
+        evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
+        self.evaluate = evaluate.lower(self.keys).compile()
+        self.compiled_at = time.perf_counter()
+        self.compile_s = self.compiled_at - t0
+        return self
+
+    def run(self, bar_factory) -> dict:
+        import jax
+        import numpy as np
+        if self.done:
+            return {"expert": json.loads(self.final.read_text())}
+        args, cfg = self.args, self.cfg
+        t0 = time.perf_counter()
+        bar = bar_factory(f"{self.env_name}/expert", cfg.n_iterations + 1)
+        perf = np.asarray(self.evaluate(self.keys))  # [K+1, seeds]
+        bar.update(cfg.n_iterations + 1)
+        bar.close()
+        run_s = time.perf_counter() - t0
         zeros = [0] * args.seeds
-        iterations.append({"iteration": i, "dataset_size": zeros, "task_performance": perf.tolist(),
-                           "context_switches": zeros, "expert_frames": zeros, "total_expert_time": zeros})
-        bar.update(1)
-    bar.close()
-    out = {"env": env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
-           "config": _config_record(cfg, {}), "jax_version": jax.__version__, "versions": versions(),
-           "device": device_name(), "wall_time_s": time.perf_counter() - t0, "iterations": iterations}
-    final.write_text(json.dumps(out, indent=1))
-    return out
+        iterations = [{"iteration": i, "dataset_size": zeros, "task_performance": perf[i].tolist(),
+                       "context_switches": zeros, "expert_frames": zeros, "total_expert_time": zeros}
+                      for i in range(cfg.n_iterations + 1)]
+        out = {"env": self.env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
+               "config": _config_record(cfg, {}), "jax_version": jax.__version__, "versions": versions(),
+               "device": device_name(), "wall_time_s": self.compile_s + run_s,
+               "compile_time_s": self.compile_s, "run_time_s": run_s, "iterations": iterations}
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        self.final.write_text(json.dumps(out, indent=1))
+        return {"expert": out}
+
+
+def jax_fold_iterations(keys, n: int):
+    """``keys [seeds] -> [n, seeds]``: row ``i`` is every key folded with ``i``."""
+    import jax
+    import jax.numpy as jnp
+    return jax.vmap(lambda i: jax.vmap(lambda k: jax.random.fold_in(k, i))(keys))(jnp.arange(n))
 
 
 class Program:
@@ -227,9 +254,22 @@ class Program:
         self.state_shape = jax.eval_shape(init, self.hp_in, self.keys_in)[0]
         self.init = init.lower(self.hp_in, self.keys_in).compile()
         self.step = step.lower(self.hp_in, self.state_shape).compile()
+        self.trace = self.compile_trace()
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
+
+    def compile_trace(self):
+        """The picture round's trace (one method, seed 0), compiled here with the rest, or
+        None when no map is due (no picture method, or its round is out of range)."""
+        import jax
+        pictured = [m for m in self.methods if m in PICTURE_METHODS]
+        if not pictured or not 1 <= self.args.picture_iteration <= self.cfg.n_iterations:
+            return None
+        hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
+        s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), self.state_shape)
+        trace = jax.jit(self.session.trace, static_argnums=2)
+        return trace.lower(hp_j, s_j0, trace_chunks(self.cfg)).compile()
 
     def run(self, bar_factory) -> dict:
         import jax
@@ -253,7 +293,7 @@ class Program:
             bar.update(start + 1)
             for i in range(start, cfg.n_iterations):
                 if i + 1 == args.picture_iteration:
-                    save_traces(self.session, self.hp, state, methods, self.folder, cfg)
+                    save_traces(self.trace, self.hp, state, methods, self.folder, cfg)
                 state, m = self.step(self.hp_in, state)
                 iterations.append(to_lists_per_method(seeds.unpad(m), methods))
                 ckpt.save(i + 1, seeds.unpad(state), iterations)
@@ -332,21 +372,26 @@ def to_lists_per_method(m, methods) -> dict:
 PICTURE_METHODS = ("rnd_dagger", "lazy_dagger", "ensemble_dagger")
 
 
-def save_traces(session, hp, state, methods, folder: pathlib.Path, cfg, n_envs: int = 4) -> None:
+def trace_chunks(cfg) -> int:
+    """Chunks of a map's trace: two evaluation episodes' worth of frames."""
+    return max(1, (2 * cfg.eval_steps) // cfg.chunk_steps)
+
+
+def save_traces(trace, hp, state, methods, folder: pathlib.Path, cfg, n_envs: int = 4) -> None:
     """Frames of seed 0's next collection round for the methods that have maps (the same
-    frames that round will see, as ``trace`` replays the collection's keys)."""
+    frames that round will see, as ``trace`` replays the collection's keys). ``trace`` is
+    ``Program.compile_trace``'s executable of ``session.trace``."""
     import jax
     import numpy as np
 
-    n_chunks = max(1, (2 * cfg.eval_steps) // cfg.chunk_steps)
-    trace = jax.jit(session.trace, static_argnums=2)
+    device = jax.devices()[0]  # seed 0's shard: the executable's device
     for j, method in enumerate(methods):
         path = folder / method / "trace.npz"
         if method not in PICTURE_METHODS or path.exists():
             continue
-        hp_j = jax.tree.map(lambda x: x[j], hp)
-        s_j0 = jax.tree.map(lambda x: x[j, 0], state)
-        frames = trace(hp_j, s_j0, n_chunks)
+        hp_j = jax.device_put(jax.tree.map(lambda x: x[j], hp), device)
+        s_j0 = jax.device_put(jax.tree.map(lambda x: x[j, 0], state), device)
+        frames = trace(hp_j, s_j0)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, pos=np.asarray(frames.pos)[:, :n_envs],
                             expert=np.asarray(frames.expert)[:, :n_envs],
@@ -380,9 +425,14 @@ def main(argv=None) -> int:
     bar_factory = lambda desc, total: tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, file=sys.stdout)
     learners = [m for m in args.methods if m != "expert"]
     try:
-        # Every program is built first, then all compile at once in threads (XLA compiles
-        # outside the GIL) while the ones already compiled run, in order.
-        programs = [Program(e, g, args, run) for e in args.envs for g in presets.method_groups(learners)]
+        # Every program is built first (the expert rows are programs too), then all compile
+        # at once in threads (XLA compiles outside the GIL); each runs as soon as it is
+        # compiled, one at a time, the earliest submitted first among those ready.
+        programs = []
+        for e in args.envs:
+            if "expert" in args.methods:
+                programs.append(ExpertRow(e, args))
+            programs += [Program(e, g, args, run) for g in presets.method_groups(learners)]
         todo = [p for p in programs if not p.done]
         # On a CPU backend the programs' runs need the same cores: compiling at once measured
         # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
@@ -390,15 +440,16 @@ def main(argv=None) -> int:
         workers = args.compile_workers or max(1, default_workers)
         t_compile = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-            compiled = {p: pool.submit(p.compile) for p in todo}
-            for env_name in args.envs:
-                if "expert" in args.methods:
-                    results[(env_name, "expert")] = run_expert(env_name, args, bar_factory)
-                for p in (p for p in programs if p.env_name == env_name):
-                    if not p.done:
-                        compiled[p].result()
-                    for method, res in p.run(bar_factory).items():
-                        results[(env_name, method)] = res
+            compiled = {pool.submit(p.compile): p for p in todo}
+            for p in (p for p in programs if p.done):
+                results.update({(p.env_name, m): r for m, r in p.run(bar_factory).items()})
+            pending = set(compiled)
+            while pending:
+                ready, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
+                fut = min(ready, key=lambda f: todo.index(compiled[f]))
+                pending.remove(fut)
+                p = fut.result()
+                results.update({(p.env_name, m): r for m, r in p.run(bar_factory).items()})
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -406,7 +457,7 @@ def main(argv=None) -> int:
     compile_wall = max((p.compiled_at for p in todo), default=t_compile) - t_compile
     report.write_all(args.out, results, args.preset)
     total = time.perf_counter() - t0
-    by_program = {(r["env"], tuple(r.get("wall_time_shared_with", [r["method"]]))): r for r in results.values()}
+    by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.methods[0])] for p in programs}
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
     summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
                "device": device_name(), "versions": versions(), "wall_time_s": total,

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from experiments import benchmark, checkpoint
@@ -58,6 +60,11 @@ def test_table_and_plots(finished):
     assert table.endswith(f"## Ran on\n\n- {bc['device']}, jax {bc['jax_version']}: "
                           "pointreach/expert, pointreach/bc, pointreach/rnd_dagger\n")
     assert (finished / "plots" / "pointreach_curves.png").stat().st_size > 10_000
+    # the map's frames: round 1 of seed 0, 2 x eval_steps (40) frames of 4 envs
+    trace = np.load(finished / "pointreach" / "rnd_dagger" / "trace.npz")
+    assert trace["pos"].shape == (80, 4, 2) and trace["expert"].shape == trace["done"].shape == (80, 4)
+    assert 0 < trace["expert"].sum() < trace["expert"].size
+    assert not (finished / "pointreach" / "bc" / "trace.npz").exists()
 
 
 def test_summary_records_times_and_versions(finished):
@@ -65,6 +72,9 @@ def test_summary_records_times_and_versions(finished):
     assert s["preset"] == "tiny" and s["seeds"] == 2
     assert 0.0 < s["compile_time_s"] < s["wall_time_s"]
     assert [p["methods"] for p in s["programs"]] == [["expert"], ["bc", "rnd_dagger"]]
+    expert = load(finished, "expert")  # the expert row is a program of its own, compiled in the pool
+    assert expert["compile_time_s"] > 0.0 and expert["run_time_s"] > 0.0
+    assert expert["wall_time_s"] == pytest.approx(expert["compile_time_s"] + expert["run_time_s"])
     assert s["versions"]["jax"] == load(finished, "bc")["versions"]["jax"]
     m = load(finished, "rnd_dagger")
     assert m["compile_time_s"] == s["programs"][1]["compile_time_s"]
