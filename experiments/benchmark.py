@@ -231,7 +231,8 @@ class Program:
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
-        self.configs = {m: _config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]})
+        self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
+                            "grid_search": presets.hyperparameter_sources(env_name, m)}
                         for m in methods}
         self.folder = args.out / env_name
         self.ckpt = checkpoint.SessionCheckpointer(

@@ -1,5 +1,6 @@
-"""What the benchmark runs: each env's builder, its Table 4 hyperparameters, the presets,
-and the paper's own numbers (Tables 1 and 6) to print beside ours.
+"""What the benchmark runs: each env's builder, its Table 4 hyperparameters (and where our
+own grid search replaced one, ``GRID_SEARCH``), the presets, and the paper's own numbers
+(Tables 1 and 6) to print beside ours.
 
 Table 4 (the paper's best values per env) gives each method's defaults. The paper's
 Table 1 baselines run without a minimal expert time (Table 3 adds it as an ablation), so
@@ -180,6 +181,21 @@ ENV_SPECS: Dict[str, EnvSpec] = {
 
 STATIC_KEYS = {"ensemble_size", "rnd_hidden", "rnd_layers", "history_length"}
 
+# Where our own grid search replaced a Table 4 value (the issue: "Table 4's hyperparameters
+# ... or the best of our own grid search"): env -> method -> {field: (value, where measured)}.
+# RND-DAgger's lambda factor on RaceCar, paper preset, 8 seeds, one H200 (jax 0.11.2,
+# 2026-12-13), `python -m experiments.lambda_sweep --env racecar --preset paper --factors
+# 2,4,6,10`: success after round 10 of 0.800 / 0.846 / 0.956 / 0.920 (2 is Table 4's).
+# On Maze (factors 2,4,6: 0.550 / 0.526 / 0.517) Table 4's 2 stays the best.
+GRID_SEARCH = {
+    "racecar": {"rnd_dagger": {"lambda_factor": (6.0, "experiments/measured/2026-12-13/lambda_racecar_paper.log")}},
+}
+
+
+def hyperparameter_sources(env: str, method: str) -> Dict[str, str]:
+    """Field -> where its default comes from, for the fields our grid search set."""
+    return {k: src for k, (_, src) in GRID_SEARCH.get(env, {}).get(method, {}).items()}
+
 
 def method_groups(methods):
     """Learning methods grouped into compiled programs: Ensemble-DAgger trains N policies, so
@@ -197,7 +213,9 @@ def method_settings(env: str, method: str, preset: str):
     static.update(action_space=spec.action_space, task_metric=spec.task_metric,
                   eval_steps=spec.eval_steps)
     dynamic = dict(static.pop("hyper", {}))  # the preset's HyperParams (learning rates)
-    for k, v in spec.table4.get(method, {}).items():
+    chosen = {**spec.table4.get(method, {}),
+              **{k: v for k, (v, _) in GRID_SEARCH.get(env, {}).get(method, {}).items()}}
+    for k, v in chosen.items():
         (static if k in STATIC_KEYS else dynamic)[k] = v
     return static, dynamic
 

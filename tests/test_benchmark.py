@@ -51,6 +51,7 @@ def test_metrics_schema_and_invariants(finished, method):
         for a, b in zip(its, its[1:]):
             assert [y - x for x, y in zip(a["dataset_size"], b["dataset_size"])] == [T, T]
         assert m["config"]["lambda_factor"] == 2.0 and m["config"]["history_length"] == 2
+        assert m["config"]["grid_search"] == {}  # pointreach keeps its Table-4-style defaults
 
 
 def test_table_and_plots(finished):
