@@ -157,6 +157,7 @@ class ExpertRow:
         from rnd_dagger_jax import SessionConfig, make_session, seed_keys
 
         self.env_name, self.args, self.methods = env_name, args, ["expert"]
+        self.lead = "expert"
         self.final = args.out / env_name / "expert" / "metrics.json"
         self.done = self.final.exists()
         if self.done:
@@ -219,25 +220,34 @@ class Program:
 
     def __init__(self, env_name: str, methods: list, args, run: dict):
         from experiments import checkpoint, presets
-        from rnd_dagger_jax import make_session, seed_keys
+        from rnd_dagger_jax import HyperParams, make_session, seed_keys
 
         self.env_name, self.methods, self.args = env_name, methods, args
+        self.lead = next((m for m in methods if m != "bc"), methods[0])  # its times are the program's
         self.finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
         self.done = all(f.exists() for f in self.finals.values())
         if self.done:
             return
         spec = presets.ENV_SPECS[env_name]
-        self.cfg, self.hp, dynamic = presets.method_batch(env_name, methods, args.preset)
+        _, dynamic = presets.env_settings(env_name, methods, args.preset)
+        # BC trains only on D0: its session is derived from the initial state of a lane
+        # that fits its first policy the same way (session.bc_row), so it needs no lane.
+        self.bc_from = bc_source(methods, dynamic)
+        self.lanes = [m for m in methods if not (m == "bc" and self.bc_from)]
+        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset)
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
         self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
                             "grid_search": presets.hyperparameter_sources(env_name, m)}
                         for m in methods}
+        if self.bc_from:
+            self.configs["bc"]["derived_from_initial_state_of"] = self.bc_from
+            self.hp_bc = HyperParams.create(method="bc", **dynamic["bc"])
         self.folder = args.out / env_name
         self.ckpt = checkpoint.SessionCheckpointer(
-            self.folder / ("checkpoint_" + "+".join(methods)),
-            {**run, "env": env_name, "session_methods": methods, "configs": self.configs})
+            self.folder / ("checkpoint_" + "+".join(self.lanes)),
+            {**run, "env": env_name, "session_methods": self.lanes, "configs": self.configs})
         self.seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
         self.hp_in = self.seeds.place_hp(self.hp)
         self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds))
@@ -252,10 +262,16 @@ class Program:
         batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
         batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
         init, step = self.seeds.compile(batched_init, batched_step)
-        self.state_shape = jax.eval_shape(init, self.hp_in, self.keys_in)[0]
+        self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
         self.init = init.lower(self.hp_in, self.keys_in).compile()
         self.step = step.lower(self.hp_in, self.state_shape).compile()
         self.trace = self.compile_trace()
+        if self.bc_from:
+            bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
+            lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
+            # on several devices the lane's seeds stay sharded: compiled at the first call
+            self.bc_row = bc_row if self.seeds.mesh is not None else bc_row.lower(
+                self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)).compile()
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
@@ -264,7 +280,7 @@ class Program:
         """The picture round's trace (one method, seed 0), compiled here with the rest, or
         None when no map is due (no picture method, or its round is out of range)."""
         import jax
-        pictured = [m for m in self.methods if m in PICTURE_METHODS]
+        pictured = [m for m in self.lanes if m in PICTURE_METHODS]
         if not pictured or not 1 <= self.args.picture_iteration <= self.cfg.n_iterations:
             return None
         hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
@@ -272,20 +288,47 @@ class Program:
         trace = jax.jit(self.session.trace, static_argnums=2)
         return trace.lower(hp_j, s_j0, trace_chunks(self.cfg)).compile()
 
-    def run(self, bar_factory) -> dict:
+    def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s) -> dict:
         import jax
+        return {"env": self.env_name, "method": method, "preset": self.args.preset, "seeds": self.args.seeds,
+                "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
+                "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
+                "run_time_s": run_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
+                "iterations": iterations}
+
+    def write(self, method: str, res: dict) -> dict:
+        self.finals[method].parent.mkdir(parents=True, exist_ok=True)
+        self.finals[method].write_text(json.dumps(res, indent=1))
+        return res
+
+    def write_bc(self, state, m, t0: float) -> None:
+        """BC's session from the source lane's initial state, written before the first
+        checkpoint (so a resumed run, which has no initial state left, finds it done)."""
+        import jax
+        import numpy as np
+        j = self.lanes.index(self.bc_from)
+        lane = lambda tree: jax.tree.map(lambda x: x[j], tree)
+        rows = self.bc_row(self.hp_bc, lane(state), lane(m))  # [seeds, K+1]
+        rows = jax.tree.map(lambda x: np.asarray(x[0]), self.seeds.unpad(jax.tree.map(lambda x: x[None], rows)))
+        iterations = [to_lists(jax.tree.map(lambda x: x[:, i], rows)) for i in range(self.cfg.n_iterations + 1)]
+        run_s = time.perf_counter() - t0
+        self.write("bc", self.result("bc", iterations, self.compile_s + run_s, run_s, None))
+
+    def run(self, bar_factory) -> dict:
         if self.done:
             return {m: json.loads(f.read_text()) for m, f in self.finals.items()}
-        args, methods, seeds, ckpt, cfg = self.args, self.methods, self.seeds, self.ckpt, self.cfg
+        args, lanes, seeds, ckpt, cfg = self.args, self.lanes, self.seeds, self.ckpt, self.cfg
         t0 = time.perf_counter()
-        bar = bar_factory(f"{self.env_name} [{','.join(methods)}]", cfg.n_iterations + 1)
+        bar = bar_factory(f"{self.env_name} [{','.join(self.methods)}]", cfg.n_iterations + 1)
         restored = None
         if ckpt.latest() is not None:
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
         try:  # each save is written while the next iteration runs; an interrupt lets it finish
             if restored is None:
                 state, m = self.init(self.hp_in, self.keys_in)
-                iterations = [to_lists_per_method(seeds.unpad(m), methods)]
+                if self.bc_from:
+                    self.write_bc(state, m, t0)
+                iterations = [to_lists_per_method(seeds.unpad(m), lanes)]
                 start = 0
                 ckpt.save(0, seeds.unpad(state), iterations)
             else:
@@ -294,28 +337,32 @@ class Program:
             bar.update(start + 1)
             for i in range(start, cfg.n_iterations):
                 if i + 1 == args.picture_iteration:
-                    save_traces(self.trace, self.hp, state, methods, self.folder, cfg)
+                    save_traces(self.trace, self.hp, state, lanes, self.folder, cfg)
                 state, m = self.step(self.hp_in, state)
-                iterations.append(to_lists_per_method(seeds.unpad(m), methods))
+                iterations.append(to_lists_per_method(seeds.unpad(m), lanes))
                 ckpt.save(i + 1, seeds.unpad(state), iterations)
                 bar.update(1)
         finally:
             ckpt.wait()
         bar.close()
         run_s = time.perf_counter() - t0
-        wall = run_s + self.compile_s
-        out = {}
-        for j, method in enumerate(methods):
-            res = {"env": self.env_name, "method": method, "preset": args.preset, "seeds": args.seeds,
-                   "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
-                   "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
-                   "run_time_s": run_s, "checkpoint_wait_s": ckpt.blocked_s,
-                   "wall_time_shared_with": methods,
-                   "iterations": [it[method] for it in iterations]}
-            self.finals[method].parent.mkdir(parents=True, exist_ok=True)
-            self.finals[method].write_text(json.dumps(res, indent=1))
-            out[method] = res
-        return out
+        out = {m: self.write(m, self.result(m, [it[m] for it in iterations], run_s + self.compile_s,
+                                            run_s, ckpt.blocked_s)) for m in lanes}
+        if self.bc_from:
+            out["bc"] = json.loads(self.finals["bc"].read_text())
+        return {m: out[m] for m in self.methods}
+
+
+def bc_source(methods, dynamic) -> Optional[str]:
+    """The first other method of a program whose first fit is BC's (same learning rates and
+    hindsight probability), from which BC's session can be derived; None if BC is not in
+    the program or no method qualifies (BC then runs as a lane)."""
+    if "bc" not in methods:
+        return None
+    from rnd_dagger_jax import HyperParams
+    fit = lambda m: tuple(float(getattr(HyperParams.create(method=m, **dynamic[m]), k))
+                          for k in ("bc_lr", "rnd_lr", "hindsight_prob"))
+    return next((m for m in methods if m != "bc" and fit(m) == fit("bc")), None)
 
 
 class SeedAxis:
@@ -458,7 +505,7 @@ def main(argv=None) -> int:
     compile_wall = max((p.compiled_at for p in todo), default=t_compile) - t_compile
     report.write_all(args.out, results, args.preset)
     total = time.perf_counter() - t0
-    by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.methods[0])] for p in programs}
+    by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.lead)] for p in programs}
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
     summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
                "device": device_name(), "versions": versions(), "wall_time_s": total,

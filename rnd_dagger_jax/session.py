@@ -8,7 +8,8 @@
   T labelled samples are aggregated into D, retrain BC (and the RND predictor), recompute the
   thresholds as factor x mean(measure over D), evaluate the policy alone;
 * ``run(hp, key) -> (state, metrics [K+1])``: the whole session as one ``lax.scan``;
-* ``evaluate_expert(key)``: the expert-only reference row.
+* ``evaluate_expert(key)``: the expert-only reference row;
+* ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state.
 
 Every function is jittable and vmappable: seeds are ``vmap`` over keys, a grid is ``vmap``
 over ``HyperParams``; ``run_seeds`` does both with a host loop that can checkpoint.
@@ -70,6 +71,7 @@ class Session(NamedTuple):
     evaluate_expert: Callable
     trace: Callable
     rollout: Rollout
+    bc_row: Callable
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -224,6 +226,29 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         s, ms = jax.lax.scan(lambda s, _: iterate(hp, s), s, None, length=cfg.n_iterations)
         return s, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), m0, ms)
 
+    def bc_row(hp: HyperParams, s0: SessionState, m0: IterationMetrics):
+        """Method BC's whole session (metrics ``[K+1]``) from the initial state ``s0`` and
+        metrics ``m0`` of a method that fits its first policy as BC does (same ``bc_lr``,
+        ``rnd_lr``, ``hindsight_prob``). BC never collects or refits, and a session's keys
+        do not depend on its method, so BC's iteration i is the iteration-0 policy evaluated
+        on round i's episodes: K evaluations instead of K rounds. ``hp`` is BC's (its
+        thresholds are recomputed with it); equal to ``init`` then K ``iterate`` of BC."""
+        means = dataset_means(hp, s0.policy.params, s0.rnd, s0.stats, s0.buffer)
+        s0 = s0.replace(thresholds=thresholds.compute(hp, means))
+
+        def round_key(key, _):
+            _, k_eval, key = jax.random.split(key, 3)  # as ``iterate`` splits it
+            return key, k_eval
+
+        _, eval_keys = jax.lax.scan(round_key, s0.key, None, length=cfg.n_iterations)
+        act = ro.policy_act_fn(learner_of(s0), method, hp)
+        perf = jax.vmap(lambda k: ro.evaluate(act, k))(eval_keys)
+        zero = jnp.zeros((), jnp.int32)
+        rounds = jax.vmap(lambda i, p: metrics_of(s0.replace(iteration=i), p, zero, m0.bc_loss, m0.rnd_loss))(
+            jnp.arange(1, cfg.n_iterations + 1, dtype=jnp.int32), perf)
+        first = m0.replace(thresholds=s0.thresholds)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rounds)
+
     def evaluate_expert(key: jax.Array):
         return ro.evaluate(ro.expert_act_fn(), key)
 
@@ -232,7 +257,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
-    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro)
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row)
 
 
 def select_tree(pred, on_true, on_false):

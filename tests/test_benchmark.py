@@ -54,6 +54,17 @@ def test_metrics_schema_and_invariants(finished, method):
         assert m["config"]["grid_search"] == {}  # pointreach keeps its Table-4-style defaults
 
 
+def test_bc_is_derived_from_the_initial_state_of_a_lane(finished):
+    """BC needs no lane: its session is RND-DAgger's iteration-0 policy evaluated each round."""
+    bc, rnd = load(finished, "bc"), load(finished, "rnd_dagger")
+    assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
+    assert "derived_from_initial_state_of" not in rnd["config"]
+    assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
+    assert bc["iterations"][0]["dataset_size"] == rnd["iterations"][0]["dataset_size"]
+    assert all(it["dataset_size"] == bc["iterations"][0]["dataset_size"] for it in bc["iterations"])
+    assert [p.name for p in (finished / "pointreach").glob("checkpoint_*")] == ["checkpoint_rnd_dagger"]
+
+
 def test_table_and_plots(finished):
     table = (finished / "table.md").read_text()
     assert "| RND-DAgger |" in table and "## The paper's numbers" in table

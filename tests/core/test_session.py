@@ -211,6 +211,32 @@ def test_all_methods_share_one_compiled_session():
             assert (tet == ef).all(), method
 
 
+def test_bc_row_from_another_methods_initial_state_equals_running_bc():
+    """session.bc_row: BC's K+1 iterations from RND-DAgger's initial state (K evaluations)
+    are what a BC lane of the same program returns after init and K iterations."""
+    cfg = config("any", ensemble_size=1, n_iterations=3)
+    hp_bc = HyperParams.create(method="bc", min_expert_time=2)
+    hp_rnd = HyperParams.create(method="rnd_dagger", min_expert_time=2, lambda_factor=3.0)
+    grid = jax.tree.map(lambda *x: jnp.stack(x), hp_bc, hp_rnd)
+    session = make_session(ENV, EXPERT, cfg, grid)
+    keys = seed_keys(0, 3)
+    _, lanes = jax.jit(jax.vmap(jax.vmap(session.run, in_axes=(None, 0)), in_axes=(0, None)))(grid, keys)
+    s0, m0 = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))(hp_rnd, keys)
+    derived = jax.jit(jax.vmap(session.bc_row, in_axes=(None, 0, 0)))(hp_bc, s0, m0)  # [seeds, K+1]
+    bc = jax.tree.map(lambda x: x[0], lanes)
+    for name in ("iteration", "dataset_size", "context_switches", "expert_frames", "total_expert_time",
+                 "watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps"):
+        np.testing.assert_array_equal(getattr(derived, name), getattr(bc, name), err_msg=name)
+    np.testing.assert_allclose(derived.task_performance, bc.task_performance, rtol=0, atol=1e-6)
+    for name in ("lam", "beta_h", "beta_r", "chi", "tau"):
+        np.testing.assert_allclose(getattr(derived.thresholds, name), getattr(bc.thresholds, name),
+                                   rtol=1e-6, err_msg=name)
+    # BC's thresholds use BC's factor (2.0), not RND-DAgger's 3.0, on the same data
+    np.testing.assert_allclose(m0.thresholds.lam / derived.thresholds.lam[:, 0], 1.5, rtol=1e-5)
+    perf = np.asarray(derived.task_performance)
+    assert perf.shape == (3, 4) and len(np.unique(perf)) > 1  # fresh episodes each round
+
+
 def test_no_host_round_trip_inside_an_iteration():
     session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=2), HP)
     init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
