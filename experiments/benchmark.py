@@ -254,19 +254,16 @@ class Program:
         self.compile_s = None
 
     def compile(self) -> "Program":
-        """Lower and compile start and step ahead of time, so that compilation is timed on
+        """Lower and compile init and step ahead of time, so that compilation is timed on
         its own (the persistent cache makes a repeated run's compile a cache read)."""
         import jax
         t0 = time.perf_counter()
         over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
-        # start (D0) and one iteration program: iteration 0, the fit on D0, is the
-        # iteration program's first call (the fit's length is data), so it compiles once
-        batched_start = jax.vmap(over_seeds(self.session.start, (None, 0)), in_axes=(0, None))
+        batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
         batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
-        start, step = self.seeds.compile(batched_start, batched_step)
-        self.state_shape = jax.eval_shape(start, self.hp_in, self.keys_in)
-        metrics_shape = jax.eval_shape(step, self.hp_in, self.state_shape)[1]
-        self.start = start.lower(self.hp_in, self.keys_in).compile()
+        init, step = self.seeds.compile(batched_init, batched_step)
+        self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
+        self.init = init.lower(self.hp_in, self.keys_in).compile()
         self.step = step.lower(self.hp_in, self.state_shape).compile()
         self.trace = self.compile_trace()
         if self.bc_from:
@@ -328,7 +325,7 @@ class Program:
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
         try:  # each save is written while the next iteration runs; an interrupt lets it finish
             if restored is None:
-                state, m = self.step(self.hp_in, self.start(self.hp_in, self.keys_in))
+                state, m = self.init(self.hp_in, self.keys_in)
                 if self.bc_from:
                     self.write_bc(state, m, t0)
                 iterations = [to_lists_per_method(seeds.unpad(m), lanes)]

@@ -65,25 +65,21 @@ def hindsight_goals(key, buf: buffer_lib.Buffer, idx: jax.Array, order, position
 
 def train(
     net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
-    key: jax.Array, n_updates, batch_size: int, relabel=None,
+    key: jax.Array, n_updates: int, batch_size: int, relabel=None,
 ) -> tuple[TrainState, jax.Array]:
     """``n_updates`` steps of every member on minibatches of the valid rows.
 
-    ``n_updates`` may be traced (an int32 scalar: one compiled fit serves fits of any
-    length, 0 included); step ``i`` draws its minibatch with ``fold_in(key, i)``.
     ``relabel = (goal_slice, achieved_slice, prob)`` turns on hindsight goal relabelling
     (slices as ``(start, stop)`` pairs). Returns the new state and the members' loss ``[N]``
-    averaged over the last 10% of steps (0 for no steps).
+    averaged over the last 10% of steps.
     """
     n = jax.tree.leaves(state.params)[0].shape[0]
     if relabel is not None:
         order, position, end = buffer_lib.episode_order(buf)
-    n_updates = jnp.asarray(n_updates, jnp.int32)
-    tail = jnp.maximum(1, n_updates // 10)
 
-    def update(i, carry):
-        params, opt_state, tail_sum = carry
-        k_idx, k_rel = jax.random.split(jax.random.fold_in(key, i))
+    def update(carry, k):
+        params, opt_state = carry
+        k_idx, k_rel = jax.random.split(k)
         idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size))(
             jax.random.split(k_idx, n)
         )  # [N, batch]
@@ -95,11 +91,13 @@ def train(
         params, opt_state, loss = jax.vmap(
             lambda p, o, x, a: train_step(net, space, p, o, x, a)
         )(params, opt_state, obs_n, buf.action[idx])
-        return params, opt_state, tail_sum + jnp.where(i >= n_updates - tail, loss, 0.0)
+        return (params, opt_state), loss
 
-    params, opt_state, tail_sum = jax.lax.fori_loop(
-        0, n_updates, update, (state.params, state.opt_state, jnp.zeros((n,), jnp.float32)))
-    return TrainState(params, opt_state), tail_sum / tail.astype(jnp.float32)
+    (params, opt_state), losses = jax.lax.scan(
+        update, (state.params, state.opt_state), jax.random.split(key, n_updates)
+    )
+    tail = max(1, n_updates // 10)
+    return TrainState(params, opt_state), jnp.mean(losses[-tail:], axis=0)
 
 
 def member_means(net, space, params, obs_n: jax.Array) -> jax.Array:

@@ -55,22 +55,17 @@ def inputs(buf: buffer_lib.Buffer) -> jax.Array:
 
 def train(
     target_net, predictor_net, state: RNDState, buf: buffer_lib.Buffer,
-    stats: normalize.ObsStats, key: jax.Array, n_updates, batch_size: int,
+    stats: normalize.ObsStats, key: jax.Array, n_updates: int, batch_size: int,
 ) -> tuple[RNDState, jax.Array]:
-    """Fit the predictor on minibatches of the valid rows (``n_updates`` may be traced;
-    step ``i`` uses ``fold_in(key, i)``); returns the final-10% mean loss (0 for no steps)."""
+    """Fit the predictor on minibatches of the valid rows; returns the final-10% mean loss."""
     x_all = inputs(buf)
-    n_updates = jnp.asarray(n_updates, jnp.int32)
-    tail = jnp.maximum(1, n_updates // 10)
 
-    def update(i, carry):
-        s, tail_sum = carry
-        idx = buffer_lib.sample_indices(jax.random.fold_in(key, i), buf, batch_size)
-        s, loss = train_step(target_net, predictor_net, s, normalize.normalize(stats, x_all[idx]))
-        return s, tail_sum + jnp.where(i >= n_updates - tail, loss, 0.0)
+    def update(s, k):
+        idx = buffer_lib.sample_indices(k, buf, batch_size)
+        return train_step(target_net, predictor_net, s, normalize.normalize(stats, x_all[idx]))
 
-    state, tail_sum = jax.lax.fori_loop(0, n_updates, update, (state, jnp.zeros((), jnp.float32)))
-    return state, tail_sum / tail.astype(jnp.float32)
+    state, losses = jax.lax.scan(update, state, jax.random.split(key, n_updates))
+    return state, jnp.mean(losses[-max(1, n_updates // 10):])
 
 
 # --- historic context: a window of the last H+1 observations of the current episode ---

@@ -2,14 +2,11 @@
 
 ``make_session(env, expert, cfg)`` returns a ``Session`` of pure functions:
 
-* ``start(hp, key) -> state``: the expert-driven initial dataset D (N0 = B x
-  initial_steps samples), nothing learnt yet;
-* ``iterate(hp, state) -> (state, metrics)``: one iteration. The first (from ``start``) is
-  iteration 0: BC (and RND) trained on D0, thresholds, evaluation. The others are
-  Algorithms 1-3's rounds: collect until T labelled samples are aggregated into D, retrain BC
-  (and the RND predictor), recompute the thresholds as factor x mean(measure over D),
-  evaluate the policy alone. One compiled ``iterate`` serves both (the fit's length is data);
-* ``init(hp, key) -> (state, metrics)``: ``start`` then iteration 0;
+* ``init(hp, key) -> (state, metrics)``: expert-driven initial dataset D (N0 = B x
+  initial_steps samples), BC (and RND) trained on it, thresholds, evaluation: iteration 0;
+* ``iterate(hp, state) -> (state, metrics)``: one iteration of Algorithms 1-3: collect until
+  T labelled samples are aggregated into D, retrain BC (and the RND predictor), recompute the
+  thresholds as factor x mean(measure over D), evaluate the policy alone;
 * ``run(hp, key) -> (state, metrics [K+1])``: the whole session as one ``lax.scan``;
 * ``evaluate_expert(key)``: the expert-only reference row;
 * ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state.
@@ -44,7 +41,6 @@ class SessionState:
     buffer: buffer_lib.Buffer
     carry: RolloutCarry
     counters: Counters
-    d0_steps: jax.Array  # [] int32: frames per env of D0's collection (iteration 0's)
 
 
 @struct.dataclass
@@ -69,7 +65,6 @@ class IterationMetrics:
 
 class Session(NamedTuple):
     cfg: SessionConfig
-    start: Callable
     init: Callable
     iterate: Callable
     run: Callable
@@ -149,20 +144,16 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         m = lambda v: thresholds.masked_mean(v, valid)
         return thresholds.DatasetMeans(rnd_error=m(err), discrepancy=m(disc), doubt=m(doubt))
 
-    def learn(hp: HyperParams, s: SessionState, key: jax.Array, first, refits):
+    def learn(hp: HyperParams, s: SessionState, key: jax.Array, first: bool = False):
         """Aggregated D -> observation statistics, BC, RND predictor, thresholds.
-        ``first`` (traced): the fit on D0, with ``bc_updates_initial`` /
-        ``rnd_updates_initial`` steps; else ``bc_updates`` / ``rnd_updates`` where ``refits``
-        (a method that collects), and no steps (BC keeps its first fit)."""
-        per_round = lambda n: jnp.where(refits, n, 0)
-        bc_updates = jnp.where(first, cfg.bc_updates_initial or cfg.bc_updates, per_round(cfg.bc_updates))
-        rnd_updates = jnp.where(first, cfg.rnd_updates_initial or cfg.rnd_updates, per_round(cfg.rnd_updates))
+        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps."""
+        bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
+        rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
         stats = normalize.compute_stats(s.buffer.obs, s.buffer.count)
         policy = s.policy
         if cfg.bc_from_scratch:
-            fresh = bc.init_members(policy_net, k_init, obs_dim, cfg.n_members, hp.bc_lr)
-            policy = select_tree(bc_updates > 0, fresh, policy)
+            policy = bc.init_members(policy_net, k_init, obs_dim, cfg.n_members, hp.bc_lr)
         relabel = None
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
@@ -186,12 +177,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             collection_steps=steps, bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
         )
 
-    def start(hp: HyperParams, key: jax.Array) -> SessionState:
-        """A fresh state holding the initial dataset D0, not yet learnt from (iteration -1)."""
-        k_carry, k_pol, k_rnd, k_d0, key = jax.random.split(key, 5)
+    def init(hp: HyperParams, key: jax.Array):
+        k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
         zero = jnp.zeros((), jnp.float32)
         s = SessionState(
-            iteration=jnp.full((), -1, jnp.int32),
+            iteration=jnp.zeros((), jnp.int32),
             key=key,
             policy=bc.init_members(policy_net, k_pol, obs_dim, cfg.n_members, hp.bc_lr),
             rnd=rnd.init(rnd_target, rnd_predictor, k_rnd, rnd_in, hp.rnd_lr),
@@ -200,45 +190,41 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
             carry=ro.init_carry(k_carry, first_episode=1 << 24),  # D0's episodes come first
             counters=Counters.zeros(),
-            d0_steps=jnp.zeros((), jnp.int32),
         )
         # The initial dataset: the expert drives its own envs (whole episodes from reset);
         # its cost is not part of the session's counts, but rows it refused (NaN) are.
         d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
         _, buf, d0, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
                                        s.counters, cfg.initial_size, cfg.initial_steps)
-        return s.replace(buffer=buf, d0_steps=steps,
-                         counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
+        s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
+        s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
+        perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
+        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
 
     def iterate(hp: HyperParams, s: SessionState):
-        """One iteration. From ``start``'s state (iteration -1) it is iteration 0: no
-        collection, the first fit on D0, evaluation. Then Algorithms 1-3's round: collect T
-        samples, refit, thresholds, evaluation."""
         k_learn, k_eval, key = jax.random.split(s.key, 3)
         s = s.replace(key=key)
-        first = s.iteration < 0
-        collects = gates.prop(method, "collects", hp) & ~first
         steps = jnp.zeros((), jnp.int32)
-        if method == ANY or gates.METHOD_PROPERTIES[method].collects:
+        bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
+        collects = gates.prop(method, "collects", hp)
+        if method == ANY or collects:
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
-            beta = hp.beta0 ** jnp.maximum(s.iteration, 0).astype(jnp.float32)
+            beta = hp.beta0 ** s.iteration.astype(jnp.float32)
             quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
             carry, buf, counters, steps = ro.collect(
                 method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
             s = s.replace(carry=carry, buffer=buf, counters=counters)
-        s, bc_loss, rnd_loss = learn(hp, s, k_learn, first, collects)
+            learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
+            # under ANY, BC's lanes keep the policy of iteration 0, as BC does
+            s = select_tree(collects, learned, s)
         s = s.replace(iteration=s.iteration + 1)
         perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        return s, metrics_of(s, perf, jnp.where(first, s.d0_steps, steps), bc_loss, rnd_loss)
-
-    def init(hp: HyperParams, key: jax.Array):
-        """``start`` then iteration 0: ``(state, metrics of iteration 0)``."""
-        return iterate(hp, start(hp, key))
+        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):
-        s, ms = jax.lax.scan(lambda s, _: iterate(hp, s), start(hp, key), None,
-                             length=cfg.n_iterations + 1)
-        return s, ms
+        s, m0 = init(hp, key)
+        s, ms = jax.lax.scan(lambda s, _: iterate(hp, s), s, None, length=cfg.n_iterations)
+        return s, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), m0, ms)
 
     def bc_row(hp: HyperParams, s0: SessionState, m0: IterationMetrics):
         """Method BC's whole session (metrics ``[K+1]``) from the initial state ``s0`` and
@@ -271,7 +257,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
-    return Session(cfg, start, init, iterate, run, evaluate_expert, trace, ro, bc_row)
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row)
 
 
 def select_tree(pred, on_true, on_false):
@@ -289,19 +275,21 @@ def seed_keys(seed: int, n_seeds: int) -> jax.Array:
 def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
               callback: Optional[Callable[[int, Any, Any], None]] = None,
               state: Any = None, start_iteration: int = 0):
-    """All seeds vmapped in one compiled ``start`` and one compiled iteration (donated
-    state; iteration 0, the fit on D0, is its first call).
+    """All seeds vmapped in one compiled init and one compiled iteration (donated state).
 
     The host loop between iterations only calls ``callback(i, state, metrics)`` (progress
-    bars, checkpoints). Pass ``state``/``start_iteration`` (iterations done, 0 included) to
-    resume. Returns the final state and the list of per-iteration metrics (``[n_seeds]``
-    leaves).
+    bars, checkpoints). Pass ``state``/``start_iteration`` to resume. Returns the final state
+    and the list of per-iteration metrics (``[n_seeds]`` leaves).
     """
-    start = jax.jit(jax.vmap(session.start, in_axes=(None, 0)))
+    init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
     step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)), donate_argnums=(1,))
     history = []
     if state is None:
-        state, start_iteration = start(hp, keys), -1
+        state, m = init(hp, keys)
+        history.append(m)
+        if callback is not None:
+            callback(0, state, m)
+        start_iteration = 0
     for i in range(start_iteration, session.cfg.n_iterations):
         state, m = step(hp, state)
         history.append(m)

@@ -239,24 +239,25 @@ def shard_batched(fn: Callable, mesh: Mesh, in_axes: Sequence[Optional[int]], ou
 
 def sharded_session_steps(session, mesh: Mesh, hp_axis: Optional[int] = None,
                           axis_name: AxisName = None):
-    """The compiled ``(start, step)`` of ``sharded_run_seeds``, cached per session and mesh.
+    """The compiled ``(init, step)`` of ``sharded_run_seeds``, cached per session and mesh.
 
-    ``start(hp, keys) -> state`` (D0 collected, iteration -1) and ``step(hp, state) ->
-    (state, metrics)`` (state donated; its first call is iteration 0) take placed inputs
-    (``replicate(hp)`` or ``shard_axis(hp, mesh, hp_axis)``, ``shard_axis(keys, mesh)``)
-    and return sharded outputs, seeds first.
+    ``init(hp, keys) -> (state, metrics)`` and ``step(hp, state) -> (state, metrics)``
+    (state donated) take placed inputs (``replicate(hp)`` or ``shard_axis(hp, mesh,
+    hp_axis)``, ``shard_axis(keys, mesh)``) and return sharded outputs, seeds first.
     """
-    return _session_steps(session.start, session.iterate, mesh, hp_axis, axis_name)
+    return _session_steps(session.init, session.iterate, mesh, hp_axis, axis_name)
 
 
 @functools.lru_cache(maxsize=32)
-def _session_steps(start_fn, iterate_fn, mesh, hp_axis, axis_name):
-    start = shard_batched(jax.vmap(start_fn, in_axes=(hp_axis, 0)), mesh, (hp_axis, 0),
-                          axis_name=axis_name)
+def _session_steps(init_fn, iterate_fn, mesh, hp_axis, axis_name):
+    init = shard_batched(jax.vmap(init_fn, in_axes=(hp_axis, 0)), mesh, (hp_axis, 0),
+                         axis_name=axis_name)
     step = shard_batched(jax.vmap(iterate_fn, in_axes=(hp_axis, 0)), mesh, (hp_axis, 0),
                          donate_argnums=(1,), axis_name=axis_name)
-    return start, step
+    return init, step
 
+
+# --------------------------------------------------------------------------- sessions
 
 def sharded_run_seeds(session, hp, keys, mesh: Mesh,
                       callback: Optional[Callable[[int, Any, Any], None]] = None,
@@ -288,10 +289,14 @@ def sharded_run_seeds(session, hp, keys, mesh: Mesh,
             raise ValueError(f"hp has {n_hp} entries along hp_axis = {hp_axis}; allowed: one "
                              f"per seed ({n_real})")
         hp_placed = shard_axis(pad_axis(hp, shards, hp_axis)[0], mesh, hp_axis)
-    start, step = sharded_session_steps(session, mesh, hp_axis)
+    init, step = sharded_session_steps(session, mesh, hp_axis)
     history = []
     if state is None:
-        state, start_iteration = start(hp_placed, shard_axis(keys, mesh)), -1
+        state, m = init(hp_placed, shard_axis(keys, mesh))
+        history.append(unpad_axis(fetch(m), n_real))
+        if callback is not None:
+            callback(0, state, history[-1])
+        start_iteration = 0
     else:
         n_state, n_padded = _axis_size(state, 0), _axis_size(keys, 0)
         if n_state < n_real:

@@ -8,16 +8,15 @@ from experiments import lambda_sweep
 
 
 def test_factors_run_in_one_program_and_differ(capsys):
-    assert lambda_sweep.main(["--env", "pointreach", "--preset", "tiny", "--factors", "0.5,3",
+    assert lambda_sweep.main(["--env", "pointreach", "--preset", "tiny", "--factors", "0.5,8",
                               "--seeds", "2"]) == 0
     out = capsys.readouterr().out
     rows = re.findall(r"^\| ([\d.]+) \| .* \| (\d+) ± \d+ \| (\d+) ± \d+ \|$", out, re.M)
-    assert [r[0] for r in rows] == ["0.5", "3"]
-    # T = 40 labelled (expert-driven) frames a round over K = 2 rounds (at a factor of 8 the
-    # alarm gets too rare to fill the quota within the step cap)
+    assert [r[0] for r in rows] == ["0.5", "8"]
+    # T = 40 labelled (expert-driven) frames a round over K = 2 rounds, whatever the factor
     assert all(int(r[2]) >= 80 for r in rows)
     # the factor reaches the gate: the two rows are not the same session
-    lines = [l for l in out.splitlines() if l.startswith(("| 0.5 |", "| 3 |"))]
+    lines = [l for l in out.splitlines() if l.startswith(("| 0.5 |", "| 8 |"))]
     assert len(lines) == 2 and lines[0].split("|")[2:] != lines[1].split("|")[2:]
 
 

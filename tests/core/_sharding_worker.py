@@ -48,14 +48,14 @@ class FakeCfg(NamedTuple):
 
 class FakeSession(NamedTuple):
     cfg: FakeCfg
-    start: Callable
     init: Callable
     iterate: Callable
 
 
-def fake_start(hp, key):  # as Session.start: a state before iteration 0
+def fake_init(hp, key):
     k, key = jax.random.split(key)
-    return {"x": jax.random.normal(k, (3,)), "key": key, "i": jnp.full((), -1, jnp.int32)}
+    x = jax.random.normal(k, (3,))
+    return {"x": x, "key": key, "i": jnp.zeros((), jnp.int32)}, {"v": hp["a"] * x.sum(), "i": jnp.zeros((), jnp.int32)}
 
 
 def fake_iterate(hp, s):
@@ -65,15 +65,11 @@ def fake_iterate(hp, s):
     return s, {"v": x.sum(), "i": s["i"]}
 
 
-def fake_init(hp, key):  # as Session.init: start, then iteration 0
-    return fake_iterate(hp, fake_start(hp, key))
-
-
 def fake_checks() -> dict:
     out = {}
     hp = {"a": jnp.float32(0.5)}
     keys = seed_keys(1, 5)
-    full = lambda n: FakeSession(FakeCfg(n), fake_start, fake_init, fake_iterate)
+    full = lambda n: FakeSession(FakeCfg(n), fake_init, fake_iterate)
     _, ref_hist = run_seeds(full(3), hp, keys)
     ref_v = np.stack([np.asarray(m["v"]) for m in ref_hist])
     mesh8, mesh2 = sharding.make_mesh(8), sharding.make_mesh(2)
@@ -143,10 +139,10 @@ def multi():
 
     # the compiled iteration: no collective, no host transfer
     mesh = sharding.make_mesh(8)
-    start, step = sharding.sharded_session_steps(session, mesh)
+    init, step = sharding.sharded_session_steps(session, mesh)
     hp_p = sharding.replicate(hp, mesh)
-    state = start(hp_p, sharding.shard_axis(keys, mesh))
-    hlo = step.lower(hp_p, state).compile().as_text() + start.lower(hp_p, sharding.shard_axis(keys, mesh)).compile().as_text()
+    state, _ = init(hp_p, sharding.shard_axis(keys, mesh))
+    hlo = step.lower(hp_p, state).compile().as_text() + init.lower(hp_p, sharding.shard_axis(keys, mesh)).compile().as_text()
     out["collectives"] = [op for op in ("all-gather", "all-reduce", "collective-permute", "all-to-all",
                                         "reduce-scatter") if op in hlo]
     with jax.transfer_guard("disallow"):

@@ -229,9 +229,8 @@ def test_bc_row_from_another_methods_initial_state_equals_running_bc():
         np.testing.assert_array_equal(getattr(derived, name), getattr(bc, name), err_msg=name)
     np.testing.assert_allclose(derived.task_performance, bc.task_performance, rtol=0, atol=1e-6)
     for name in ("lam", "beta_h", "beta_r", "chi", "tau"):
-        # the same means over D, reduced in two differently batched programs
         np.testing.assert_allclose(getattr(derived.thresholds, name), getattr(bc.thresholds, name),
-                                   rtol=1e-4, err_msg=name)
+                                   rtol=1e-6, err_msg=name)
     # BC's thresholds use BC's factor (2.0), not RND-DAgger's 3.0, on the same data
     np.testing.assert_allclose(m0.thresholds.lam / derived.thresholds.lam[:, 0], 1.5, rtol=1e-5)
     perf = np.asarray(derived.task_performance)
@@ -255,12 +254,12 @@ def test_trace_replays_the_next_collection_round_without_history():
     ones the next collection round sees: same expert-driven frames until T is reached."""
     session = make_session(ENV, EXPERT, config("rnd_dagger", history_length=0, n_iterations=1), HP)
     state, _ = jax.jit(session.init)(HP, jax.random.key(0))
-    frames = jax.jit(session.trace, static_argnums=2)(HP, state, 8)
-    assert frames.pos.shape == (8 * 8, B, 2) and frames.rnd_input.shape == (8 * 8, B, 0)
+    frames = jax.jit(session.trace, static_argnums=2)(HP, state, 4)
+    assert frames.pos.shape == (4 * 8, B, 2) and frames.rnd_input.shape == (4 * 8, B, 0)
     _, m = jax.jit(session.iterate)(HP, state)
     labelled = np.cumsum(np.asarray(frames.expert).sum(axis=1))
     steps = int(np.searchsorted(labelled, T)) + 1  # frames until T labels
-    assert steps <= 64 and int(m.collection_steps) == steps
+    assert steps <= 32 and int(m.collection_steps) == steps
     assert int(m.expert_frames) == int(labelled[steps - 1])
     # the frames carry what the gate saw: an RND alarm hands the frame to the expert
     err, expert = np.asarray(frames.measures.rnd_error), np.asarray(frames.expert)
