@@ -3,12 +3,15 @@
     python -m experiments.benchmark [--envs racecar,maze,halfcheetah]
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds 8] [--preset quick|paper] [--out results/NAME] [--resume]
-        [--devices N] [--compile-workers N] [--picture-iteration I]
+        [--devices N] [--compile-workers N] [--programs auto|split|per-env]
+        [--compiler-options default|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
 ``--resume`` continues an interrupted run and gives the same final metrics. ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
+``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
+``split`` (CPU default) or ``per-env`` (accelerator default).
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
 
@@ -49,6 +52,11 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--compile-workers", type=int, default=None,
                    help="programs compiled at once (default: 1 on a CPU backend, else one per "
                         "program up to the CPU count)")
+    p.add_argument("--programs", default="auto",
+                   help="an env's methods as compiled programs: split (Ensemble-DAgger apart; CPU "
+                        "default) or per-env (one program; accelerator default)")
+    p.add_argument("--compiler-options", default="default",
+                   help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS) or none")
     p.add_argument("--picture-iteration", type=int, default=1,
                    help="collection round whose interventions the maps show (default 1)")
     args = p.parse_args(argv)
@@ -73,11 +81,17 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         visible = len(jax.devices())
         if not 1 <= args.devices <= visible:
             raise BadInput(f"--devices {args.devices}: allowed 1..{visible} (devices visible: {visible})")
-    if args.preset is None:
+    if args.compiler_options not in ("default", "none"):
+        raise BadInput(f"--compiler-options {args.compiler_options!r}: allowed: default, none")
+    if args.programs not in ("auto",) + presets.PROGRAMS:
+        raise BadInput(f"--programs {args.programs!r}: allowed: auto, {', '.join(presets.PROGRAMS)}")
+    if args.preset is None or args.programs == "auto":
         if gpu_present is None:
             import jax
             gpu_present = jax.default_backend() == "gpu"
-        args.preset = "paper" if gpu_present else "quick"
+        args.preset = args.preset or ("paper" if gpu_present else "quick")
+        if args.programs == "auto":
+            args.programs = "per-env" if gpu_present else "split"
     if args.preset not in presets.PRESETS:
         raise BadInput(f"--preset {args.preset!r}: allowed: quick, paper")
     for e in envs:
@@ -91,7 +105,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
 def run_descriptor(args) -> dict:
     import jax
     return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "preset": args.preset,
-            "jax_version": jax.__version__, "picture_iteration": args.picture_iteration}
+            "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
+            "programs": args.programs, "compiler_options": args.compiler_options}
 
 
 def check_out(args, run: dict) -> None:
@@ -147,6 +162,23 @@ def _config_record(cfg, hp_kwargs: dict) -> dict:
     return rec
 
 
+# XLA options every program of the benchmark compiles with, per backend (measured in
+# BENCHMARKS.md, "Compile time"): on the CPU, LLVM's -O1 instead of -O2 compiles 17-30%
+# faster and runs as fast; on a GPU, no autotuning and no Triton GEMM fusions (cuBLAS for
+# every product) compile 17% faster. ``--compiler-options none`` compiles with XLA's own.
+COMPILER_OPTIONS = {
+    "cpu": {"xla_backend_optimization_level": 1},
+    "gpu": {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False,
+            "xla_gpu_experimental_enable_fusion_autotuner": False},
+}
+
+
+def compiler_options(choice: str = "default") -> Optional[dict]:
+    """The options for this process's backend (None: XLA's defaults)."""
+    import jax
+    return COMPILER_OPTIONS.get(jax.default_backend()) if choice == "default" else None
+
+
 class ExpertRow:
     """The expert-only reference row: the expert's task performance at every iteration
     (fresh episodes each time, nothing collected), all iterations and seeds in one vmapped
@@ -175,7 +207,7 @@ class ExpertRow:
         import jax
         t0 = time.perf_counter()
         evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
-        self.evaluate = evaluate.lower(self.keys).compile()
+        self.evaluate = evaluate.lower(self.keys).compile(compiler_options(self.args.compiler_options))
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
@@ -199,7 +231,8 @@ class ExpertRow:
         out = {"env": self.env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
                "config": _config_record(cfg, {}), "jax_version": jax.__version__, "versions": versions(),
                "device": device_name(), "wall_time_s": self.compile_s + run_s,
-               "compile_time_s": self.compile_s, "run_time_s": run_s, "iterations": iterations}
+               "compile_time_s": self.compile_s, "run_time_s": run_s,
+               "compiler_options": compiler_options(args.compiler_options), "iterations": iterations}
         self.final.parent.mkdir(parents=True, exist_ok=True)
         self.final.write_text(json.dumps(out, indent=1))
         return {"expert": out}
@@ -255,26 +288,37 @@ class Program:
 
     def compile(self) -> "Program":
         """Lower and compile init and step ahead of time, so that compilation is timed on
-        its own (the persistent cache makes a repeated run's compile a cache read)."""
+        its own (the persistent cache makes a repeated run's compile a cache read).
+        ``compile_parts_s`` records each executable's tracing + lowering and compiling."""
         import jax
         t0 = time.perf_counter()
+        self.compile_parts_s = {}
         over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
         batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
         batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
         init, step = self.seeds.compile(batched_init, batched_step)
         self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
-        self.init = init.lower(self.hp_in, self.keys_in).compile()
-        self.step = step.lower(self.hp_in, self.state_shape).compile()
+        self.init = self._timed("init", lambda: init.lower(self.hp_in, self.keys_in))
+        self.step = self._timed("iterate", lambda: step.lower(self.hp_in, self.state_shape))
         self.trace = self.compile_trace()
         if self.bc_from:
             bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
             lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
             # on several devices the lane's seeds stay sharded: compiled at the first call
-            self.bc_row = bc_row if self.seeds.mesh is not None else bc_row.lower(
-                self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)).compile()
+            self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.lower(
+                self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)))
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
+
+    def _timed(self, name: str, lower):
+        """``lower()``'s executable, compiled; its lowering and compile times recorded."""
+        t0 = time.perf_counter()
+        lowered = lower()
+        t1 = time.perf_counter()
+        compiled = lowered.compile(compiler_options(self.args.compiler_options))
+        self.compile_parts_s[name] = {"lower": t1 - t0, "compile": time.perf_counter() - t1}
+        return compiled
 
     def compile_trace(self):
         """The picture round's trace (one method, seed 0), compiled here with the rest, or
@@ -286,14 +330,16 @@ class Program:
         hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
         s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), self.state_shape)
         trace = jax.jit(self.session.trace, static_argnums=2)
-        return trace.lower(hp_j, s_j0, trace_chunks(self.cfg)).compile()
+        return self._timed("trace", lambda: trace.lower(hp_j, s_j0, trace_chunks(self.cfg)))
 
     def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s) -> dict:
         import jax
         return {"env": self.env_name, "method": method, "preset": self.args.preset, "seeds": self.args.seeds,
                 "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
                 "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
-                "run_time_s": run_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
+                "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
+                "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
+                "compiler_options": compiler_options(self.args.compiler_options),
                 "iterations": iterations}
 
     def write(self, method: str, res: dict) -> dict:
@@ -480,7 +526,7 @@ def main(argv=None) -> int:
         for e in args.envs:
             if "expert" in args.methods:
                 programs.append(ExpertRow(e, args))
-            programs += [Program(e, g, args, run) for g in presets.method_groups(learners)]
+            programs += [Program(e, g, args, run) for g in presets.method_groups(learners, args.programs)]
         todo = [p for p in programs if not p.done]
         # On a CPU backend the programs' runs need the same cores: compiling at once measured
         # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
@@ -510,10 +556,12 @@ def main(argv=None) -> int:
     summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
-               "compile_workers": workers, "resumed": bool(args.resume),
+               "compile_workers": workers, "programs_grouping": args.programs,
+               "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],
-                             "compile_time_s": r.get("compile_time_s"), "run_time_s": r.get("run_time_s"),
+                             "compile_time_s": r.get("compile_time_s"),
+                             "compile_parts_s": r.get("compile_parts_s"), "run_time_s": r.get("run_time_s"),
                              "checkpoint_wait_s": r.get("checkpoint_wait_s")}
                             for (e, ms), r in by_program.items()]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))

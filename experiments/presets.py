@@ -197,9 +197,20 @@ def hyperparameter_sources(env: str, method: str) -> Dict[str, str]:
     return {k: src for k, (_, src) in GRID_SEARCH.get(env, {}).get(method, {}).items()}
 
 
-def method_groups(methods):
-    """Learning methods grouped into compiled programs: Ensemble-DAgger trains N policies, so
-    it gets a program of its own and the single-policy methods share one with N = 1."""
+PROGRAMS = ("split", "per-env")
+
+
+def method_groups(methods, programs: str = "split"):
+    """Learning methods grouped into compiled programs. ``"split"``: Ensemble-DAgger trains
+    N policies, so it gets a program of its own and the single-policy methods share one with
+    N = 1 (on a CPU, where SGD is throughput-bound, N policies for every lane cost N times
+    the fits). ``"per-env"``: all of an env's methods in one program with N policies per lane
+    (the single-policy methods use member 0): on an accelerator the extra members are nearly
+    free, and one program compiles and runs instead of two."""
+    if programs not in PROGRAMS:
+        raise ValueError(f"programs {programs!r}: allowed: {', '.join(PROGRAMS)}")
+    if programs == "per-env":
+        return [list(methods)] if methods else []
     single = [m for m in methods if m != "ensemble_dagger"]
     return [g for g in (single, [m for m in methods if m == "ensemble_dagger"]) if g]
 

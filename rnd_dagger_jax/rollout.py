@@ -95,6 +95,13 @@ class Rollout:
         self.env, self.expert, self.cfg = env, expert, cfg
         self.policy_net, self.rnd_target, self.rnd_predictor = policy_net, rnd_target, rnd_predictor
         self.space = cfg.action_space
+        # The env and the expert, batched, as jitted functions: a session calls them in
+        # several loops (D0, collection, evaluation, the map's trace), and jit traces each
+        # once per shape and reuses the jaxpr (and its vmapped forms) at every call site
+        # instead of tracing MJX's step again in each loop. XLA inlines them: same program.
+        self._reset = jax.jit(jax.vmap(env.reset))
+        self._step = jax.jit(jax.vmap(env.step))
+        self._expert = jax.jit(jax.vmap(expert))
 
     def policy_mean(self, member_means: jax.Array, method: str, hp) -> jax.Array:
         """The learner's expected action from its members' ``[N, ..., a]``: the ensemble
@@ -107,10 +114,10 @@ class Rollout:
 
     # --- env plumbing -------------------------------------------------------------------
     def reset_batch(self, key: jax.Array, n: int):
-        return jax.vmap(self.env.reset)(jax.random.split(key, n))
+        return self._reset(jax.random.split(key, n))
 
     def step_batch(self, state, action):
-        return jax.vmap(self.env.step)(state, action)
+        return self._step(state, action)
 
     def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode: int = 0) -> RolloutCarry:
         """``first_episode`` offsets the episode ids (ids grow by ``n_envs`` per episode)."""
@@ -141,7 +148,7 @@ class Rollout:
                                 normalize.normalize(learner.stats, obs))  # [N, B, a]
         mean = self.policy_mean(means, method, hp)
         a_pi = self.space.act(mean)
-        a_exp = jax.vmap(self.expert)(state, jax.random.split(k_exp, n))  # [B, a]
+        a_exp = self._expert(state, jax.random.split(k_exp, n))  # [B, a]
 
         window = rnd.history_flat(carry.history)  # [B, (H+1) d]
         if method == ANY or gates.prop(method, "uses_rnd", hp):
@@ -282,5 +289,5 @@ class Rollout:
     def expert_act_fn(self):
         def act(state, key):
             n = state.obs.shape[0]
-            return jax.vmap(self.expert)(state, jax.random.split(key, n))
+            return self._expert(state, jax.random.split(key, n))
         return act

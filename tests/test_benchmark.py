@@ -94,6 +94,9 @@ def test_summary_records_times_and_versions(finished):
     assert 0.0 < m["checkpoint_wait_s"] < m["run_time_s"]
     assert s["programs"][1]["checkpoint_wait_s"] == m["checkpoint_wait_s"]
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
+    assert s["compiler_options"] == m["compiler_options"] == expert["compiler_options"] \
+        == {"xla_backend_optimization_level": 1}  # benchmark.COMPILER_OPTIONS["cpu"]
+    assert s["programs_grouping"] == "split"  # the CPU default
 
 
 def test_merge_of_runs_made_apart(finished, tmp_path):
@@ -169,6 +172,8 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
     (["--preset", "huge"], "--preset 'huge': allowed: quick, paper"),
     (["--devices", "2"], "--devices 2: allowed 1..1 (devices visible: 1)"),
+    (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env"),
+    (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, none"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -182,6 +187,37 @@ def test_out_holding_another_run_is_refused(finished, capsys):
                            "--out", str(finished), "--resume"])
     assert code == 2
     assert "holds a different run (differs in: methods, seeds)" in capsys.readouterr().err
+    assert run(finished, "--resume", "--programs", "per-env") == 2  # other programs, other numbers
+    assert "holds a different run (differs in: programs)" in capsys.readouterr().err
+
+
+def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_programs(tmp_path):
+    """``--programs per-env`` (the accelerator default) puts Ensemble-DAgger in the program
+    of the single-policy methods (N policies per lane, N = 3 on PointReach; member 0 drives the other methods): its
+    sessions are those of its own program in ``split``, and BC is still derived."""
+    argv = ["--envs", "pointreach", "--methods", "bc,rnd_dagger,ensemble_dagger", "--seeds", "2",
+            "--preset", "tiny"]
+    split, per_env = tmp_path / "split", tmp_path / "per_env"
+    assert benchmark.main(argv + ["--out", str(split), "--programs", "split"]) == 0
+    assert benchmark.main(argv + ["--out", str(per_env), "--programs", "per-env"]) == 0
+    programs = lambda out: [p["methods"] for p in json.loads((out / "summary.json").read_text())["programs"]]
+    assert programs(split) == [["bc", "rnd_dagger"], ["ensemble_dagger"]]
+    assert programs(per_env) == [["bc", "rnd_dagger", "ensemble_dagger"]]
+    # counts and task performance exactly; the thresholds to float32 rounding (the batch
+    # differs), all but the RND one, which Ensemble-DAgger's gate does not read (the per-env
+    # program's RND sees RND-DAgger's history window, the split one the default)
+    for a, b in zip(load(split, "ensemble_dagger")["iterations"], load(per_env, "ensemble_dagger")["iterations"]):
+        assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
+        for k in ("beta_h", "beta_r", "chi", "tau"):
+            np.testing.assert_allclose(b["thresholds"][k], a["thresholds"][k], rtol=1e-5)
+    rnd, bc = load(per_env, "rnd_dagger"), load(per_env, "bc")
+    assert rnd["config"]["ensemble_size"] == 3 and rnd["wall_time_shared_with"] == programs(per_env)[0]
+    assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
+    assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
+    parts = rnd["compile_parts_s"]
+    assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
+    assert all(v["lower"] > 0 and v["compile"] > 0 for v in parts.values())
+    assert sum(v["lower"] + v["compile"] for v in parts.values()) <= rnd["compile_time_s"]
 
 
 def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):

@@ -1,5 +1,7 @@
 """The benchmark's defaults: Table 4, except where our grid search replaced a value."""
 
+import pytest
+
 from experiments import presets
 
 
@@ -18,3 +20,12 @@ def test_other_envs_and_methods_keep_table4():
     assert presets.hyperparameter_sources("racecar", "lazy_dagger") == {}
     _, dyn = presets.method_settings("racecar", "lazy_dagger", "paper")
     assert dyn["lazy_beta_h_factor"] == 1.5 and dyn["min_expert_time"] == 0
+
+
+def test_method_groups():
+    methods = ["bc", "dagger", "ensemble_dagger", "rnd_dagger"]
+    assert presets.method_groups(methods) == [["bc", "dagger", "rnd_dagger"], ["ensemble_dagger"]]
+    assert presets.method_groups(methods, "per-env") == [methods]
+    assert presets.method_groups(["ensemble_dagger"]) == [["ensemble_dagger"]]
+    with pytest.raises(ValueError, match=r"^programs 'all': allowed: split, per-env$"):
+        presets.method_groups(methods, "all")
