@@ -2,7 +2,8 @@
 map's trace, BC's derived row), traced + lowered and compiled, timed apart; nothing runs.
 
     python -m experiments.compile_times [--envs maze] [--methods ...] [--preset paper]
-        [--programs split|per-env] [--compile-workers N] [--json PATH]
+        [--programs split|per-env] [--compiler-options default|none] [--compile-workers N]
+        [--run] [--json PATH]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -26,7 +27,8 @@ def main(argv=None) -> int:
     from experiments import benchmark, presets
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    json_out = None
+    json_out, run_them = None, "--run" in argv
+    argv = [a for a in argv if a != "--run"]
     if "--json" in argv:
         i = argv.index("--json")
         json_out = pathlib.Path(argv[i + 1])
@@ -46,6 +48,7 @@ def main(argv=None) -> int:
         built = time.perf_counter() - t0
         with concurrent.futures.ThreadPoolExecutor(max_workers=args.compile_workers or 1) as pool:
             list(pool.map(lambda p: p.compile(), programs))
+        runs = [timed_rounds(p) for p in programs] if run_them else [None] * len(programs)
     out = {"device": benchmark.device_name(), "versions": benchmark.versions(),
            "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "compiler_options": benchmark.compiler_options(args.compiler_options),
@@ -53,16 +56,34 @@ def main(argv=None) -> int:
            "programs_grouping": args.programs, "compile_workers": args.compile_workers or 1,
            "build_s": built, "wall_s": time.perf_counter() - t0,
            "programs": [{"env": p.env_name, "methods": p.methods, "compile_s": p.compile_s,
-                         "parts_s": p.compile_parts_s} for p in programs]}
+                         "parts_s": p.compile_parts_s, "run_s": r} for p, r in zip(programs, runs)]}
     for p in out["programs"]:
         parts = ", ".join(f"{k} {v['lower']:.1f} + {v['compile']:.1f}" for k, v in p["parts_s"].items())
         print(f"{p['env']} [{','.join(p['methods'])}]: {p['compile_s']:.1f} s ({parts}; lower + compile, s)")
+        if p["run_s"]:
+            print("  run: " + ", ".join(f"{k} {v['wall']:.1f} s (CPU {v['cpu']:.1f} s)" for k, v in p["run_s"].items()))
     print(f"jax {jax.__version__} on {out['device']}; XLA_FLAGS={out['xla_flags']!r}; "
           f"compiler options {out['compiler_options']}; wall {out['wall_s']:.1f} s")
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(out, indent=1))
     return 0
+
+
+def timed_rounds(p) -> dict:
+    """Wall and process CPU seconds of one ``init`` and one ``iterate`` of program ``p``."""
+    import jax
+    out = {}
+
+    def timed(name, f, *a):
+        t, c = time.perf_counter(), time.process_time()
+        res = jax.block_until_ready(f(*a))
+        out[name] = {"wall": time.perf_counter() - t, "cpu": time.process_time() - c}
+        return res
+
+    state, _ = timed("init", p.init, p.hp_in, p.keys_in)
+    timed("iterate", p.step, p.hp_in, state)
+    return out
 
 
 if __name__ == "__main__":

@@ -101,9 +101,12 @@ HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
 # 256) reaches 0.39 / 0.66 / 0.80 success after 2k / 4k / 8k steps (4 seeds,
 # CPU): the fits must be long. BENCHMARKS.md has the sizing runs.
 # The quick preset (2-core CPU): a 128x128 policy at learning rate 3e-3, whose BC from the
-# same laps reaches 0.72 after 4k steps (0.59 after 8k: it starts to overfit).
-WARM_BC_QUICK = dict(policy_hidden=(128, 128), bc_from_scratch=False, bc_updates_initial=3000,
-                     bc_updates=500, rnd_updates_initial=1000, rnd_updates=250,
+# same laps reaches 0.72 after 4k steps (0.59 after 8k: it starts to overfit). On RaceCar
+# and Maze its rounds are SGD-bound (80-93% of a round, BENCHMARKS.md), so the fits are
+# sized for the 15-minute target: 2,500 BC steps on D0 (3,000 gave BC 0.46 on RaceCar),
+# then 300 a round; the RND predictor 500, then 150.
+WARM_BC_QUICK = dict(policy_hidden=(128, 128), bc_from_scratch=False, bc_updates_initial=2500,
+                     bc_updates=300, rnd_updates_initial=500, rnd_updates=150,
                      hyper=dict(bc_lr=3e-3))
 WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates_initial=16000,
                      bc_updates=4000, rnd_updates_initial=8000, rnd_updates=2000)
@@ -159,10 +162,12 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert)
-            # MJX on two CPU cores runs ~5k steps/s: T = 300 with a 400-step cap, 2 evaluation episodes
+            # MJX on two CPU cores runs ~5k steps/s: T = 300 with a 400-step cap, and one
+            # 1000-step evaluation episode per seed and round (with 2, the evaluations of
+            # the policies, BC's row and the expert row took ~90 s of the 15 minutes)
             "quick": dict(n_envs=8, samples_per_iteration=300, n_iterations=3, initial_envs=1,
                           initial_steps=1000, max_steps_per_iteration=400, **WARM_BC_QUICK,
-                          n_eval_episodes=2),
+                          n_eval_episodes=1),
             "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
                           initial_steps=1000, max_steps_per_iteration=1250, **WARM_BC_PAPER,
                           n_eval_episodes=32),
@@ -260,7 +265,8 @@ def method_batch(env: str, methods, preset: str):
     from rnd_dagger_jax import HyperParams, SessionConfig
     static, dynamic = env_settings(env, methods, preset)
     hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
-    return SessionConfig(method="any", **static), jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
+    cfg = SessionConfig(method="any", any_methods=tuple(methods), **static)
+    return cfg, jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
 
 
 def method_session(env: str, methods, preset: str):

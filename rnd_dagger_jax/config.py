@@ -65,6 +65,9 @@ class SessionConfig:
     # relabelling, whose probability is HyperParams.hindsight_prob (0: plain GCBC).
     goal_slice: Optional[Tuple[int, int]] = None
     achieved_slice: Optional[Tuple[int, int]] = None
+    # Under ANY: the methods its lanes run (None: any of METHODS). What none of them reads is
+    # not computed: without RND-DAgger, no RND predictor is trained and no window stored.
+    any_methods: Optional[Tuple[str, ...]] = None
 
     @property
     def n_members(self) -> int:
@@ -146,6 +149,14 @@ def validate_config(cfg: SessionConfig) -> None:
             f"SessionConfig.method = {cfg.method!r} is not a known method; allowed: "
             + ", ".join(METHODS + (ANY,))
         )
+    if cfg.any_methods is not None:
+        if cfg.method != ANY:
+            raise ValueError(f"SessionConfig.any_methods = {cfg.any_methods!r} is invalid for method "
+                             f"{cfg.method!r}; allowed: None (any_methods is for method = 'any')")
+        bad = [m for m in cfg.any_methods if m not in METHODS]
+        if not cfg.any_methods or bad or len(set(cfg.any_methods)) != len(cfg.any_methods):
+            raise ValueError(f"SessionConfig.any_methods = {cfg.any_methods!r} is invalid; allowed: None "
+                             "or a non-empty tuple of distinct names from " + ", ".join(METHODS))
     spaces.validate_space(cfg.action_space)
     for name in (
         "n_envs", "samples_per_iteration", "n_iterations", "initial_steps", "chunk_steps",
@@ -205,8 +216,11 @@ _FACTORS = (
 )
 
 
-def validate_hyperparams(hp: HyperParams, any_method: bool = False) -> None:
-    """Check concrete hyperparameters (a grid: every point). Traced values are skipped."""
+def validate_hyperparams(hp: HyperParams, any_method: bool = False,
+                         any_methods: Optional[Tuple[str, ...]] = None) -> None:
+    """Check concrete hyperparameters (a grid: every point). Traced values are skipped.
+    ``any_method``: for SessionConfig.method = ANY, whose lanes run ``any_methods``
+    (None: any method)."""
     import numpy as np
 
     def values(name):
@@ -242,6 +256,12 @@ def validate_hyperparams(hp: HyperParams, any_method: bool = False) -> None:
         raise ValueError(
             f"HyperParams.method = {v.tolist()!r} is invalid for SessionConfig.method = 'any'; "
             f"allowed: indices 0..{len(METHODS) - 1} of " + ", ".join(METHODS))
+    if any_method and v is not None and any_methods is not None:
+        allowed = sorted(METHODS.index(m) for m in any_methods)
+        if not np.all(np.isin(v, allowed)):
+            raise ValueError(
+                f"HyperParams.method = {v.tolist()!r} is invalid for SessionConfig.any_methods = "
+                f"{tuple(any_methods)!r}; allowed: indices {allowed} of " + ", ".join(METHODS))
     for name in ("min_expert_time", "hg_reaction_delay"):
         v = values(name)
         if v is not None and np.any(v < 0):

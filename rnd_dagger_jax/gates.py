@@ -138,6 +138,20 @@ class Measures:
     risk: jax.Array  # the env's privileged risk signal (HG's simulated human)
 
 
+def lane_methods(cfg) -> tuple:
+    """The methods a session's lanes can run: its own, or under ANY ``cfg.any_methods``
+    (every method when None)."""
+    if cfg.method != ANY:
+        return (cfg.method,)
+    return tuple(cfg.any_methods) if cfg.any_methods is not None else METHODS
+
+
+def computes_rnd(cfg) -> bool:
+    """Whether a session needs the RND predictor (its training, its measure, the history
+    window in the dataset): only if one of its lanes' methods reads it."""
+    return any(METHOD_PROPERTIES[m].uses_rnd for m in lane_methods(cfg))
+
+
 def prop(method: str, name: str, hp):
     """A method's property: a Python bool for a static method; for ANY, the value for
     ``hp.method``, traced."""

@@ -134,7 +134,9 @@ class Rollout:
         )
 
     def rnd_width(self, obs_dim: int) -> int:
-        return 0 if self.cfg.history_length == 0 else (self.cfg.history_length + 1) * obs_dim
+        if self.cfg.history_length == 0 or not gates.computes_rnd(self.cfg):
+            return 0
+        return (self.cfg.history_length + 1) * obs_dim
 
     # --- one frame ----------------------------------------------------------------------
     def gated_step(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, reset_pool):
@@ -151,7 +153,7 @@ class Rollout:
         a_exp = self._expert(state, jax.random.split(k_exp, n))  # [B, a]
 
         window = rnd.history_flat(carry.history)  # [B, (H+1) d]
-        if method == ANY or gates.prop(method, "uses_rnd", hp):
+        if gates.computes_rnd(self.cfg):
             rnd_stats = normalize.tile(learner.stats, self.cfg.history_length + 1)
             rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
                                   normalize.normalize(rnd_stats, window))
@@ -176,7 +178,7 @@ class Rollout:
         gate = select(done, gates.init_gate((n,)), gate)
         history = rnd.history_push(carry.history, next_state.obs, done)
 
-        rnd_input = window if self.cfg.history_length > 0 else jnp.zeros((n, 0), jnp.float32)
+        rnd_input = window if self.rnd_width(obs.shape[1]) > 0 else jnp.zeros((n, 0), jnp.float32)
         labelled = expert | gates.prop(method, "labels_all_frames", hp)
         finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,

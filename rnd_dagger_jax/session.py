@@ -78,7 +78,7 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
     """All checks that can be made before compiling. Returns the observation size."""
     validate_config(cfg)
     if hp is not None:
-        validate_hyperparams(hp, any_method=cfg.method == ANY)
+        validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
     state = jax.eval_shape(env.reset, jax.random.key(0))
     if state.obs.ndim != 1:
         raise ValueError(f"env.reset(key).obs has shape {state.obs.shape}; expected a flat [obs_dim] vector")
@@ -124,7 +124,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     obs_dim = validate(cfg, hp, env, expert)
     space = cfg.action_space
     method = cfg.method
-    trains_rnd = method == ANY or gates.METHOD_PROPERTIES[method].uses_rnd
+    trains_rnd = gates.computes_rnd(cfg)
     policy_net = networks.policy_network(cfg.policy_hidden, space.out_size)
     rnd_target, rnd_predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
     ro = Rollout(env, expert, cfg, policy_net, rnd_target, rnd_predictor)

@@ -112,6 +112,40 @@ def test_any_method_needs_a_method_index():
         HyperParams.create(method="rnd")
 
 
+def test_any_methods_are_checked():
+    assert error_of(cfg(any_methods=("dagger",))) == (
+        "SessionConfig.any_methods = ('dagger',) is invalid for method 'rnd_dagger'; allowed: "
+        "None (any_methods is for method = 'any')")
+    assert error_of(cfg(method="any", any_methods=("dagger", "rnd"))) == (
+        "SessionConfig.any_methods = ('dagger', 'rnd') is invalid; allowed: None or a non-empty "
+        "tuple of distinct names from bc, dagger, lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
+    assert error_of(cfg(method="any", any_methods=("dagger", "ensemble_dagger")),
+                    hp=HyperParams.create(method="rnd_dagger")) == (
+        "HyperParams.method = 5 is invalid for SessionConfig.any_methods = ('dagger', 'ensemble_dagger'); "
+        "allowed: indices [1, 3] of bc, dagger, lazy_dagger, ensemble_dagger, hg_dagger, rnd_dagger")
+
+
+def test_a_program_without_rnd_dagger_computes_no_rnd():
+    """``any_methods`` without RND-DAgger: no window in the dataset, the RND predictor left
+    at its init, the RND measure 0; with it, all three are there."""
+    import jax
+    from rnd_dagger_jax import seed_keys
+    hp = HyperParams.create(method="dagger")
+    sizes = {}
+    for methods in (("dagger", "ensemble_dagger"), ("dagger", "rnd_dagger")):
+        c = cfg(method="any", any_methods=methods, history_length=2, bc_updates=20, rnd_updates=20,
+                n_eval_episodes=2, eval_steps=10, ensemble_size=2)
+        session = make_session(ENV, EXPERT, c, hp)
+        s0, m0 = jax.jit(session.init)(hp, seed_keys(0, 1)[0])
+        s1, _ = jax.jit(session.iterate)(hp, s0)
+        sizes[methods] = s1.buffer.rnd_input.shape[-1]
+        moved = any(bool(jnp.any(a != b)) for a, b in zip(jax.tree.leaves(s0.rnd.predictor.params),
+                                                          jax.tree.leaves(s1.rnd.predictor.params)))
+        assert moved == ("rnd_dagger" in methods)
+        assert (float(s1.thresholds.lam) > 0) == ("rnd_dagger" in methods)
+    assert sizes == {("dagger", "ensemble_dagger"): 0, ("dagger", "rnd_dagger"): 3 * 4}
+
+
 def test_goal_slices_are_checked():
     assert error_of(cfg(goal_slice=(0, 2))) == (
         "SessionConfig.goal_slice and achieved_slice must be given together; got goal_slice = "
