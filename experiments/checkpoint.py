@@ -7,9 +7,11 @@ wrapped again on the way in. orbax writes a step to a temporary folder and renam
 when complete, so a run killed mid-save leaves the previous step as the latest one.
 
 Two things keep saves off the critical path:
-- the dataset's rows at or past the largest ``count`` are never written (``buffer.add``
-  only writes at ``count``), so they stay zero: a step stores rows ``[0, max count)`` only
-  and the restore pads the zeros back, bit for bit;
+- the dataset is append-only (``buffer.add`` writes at ``count`` only), so each step stores
+  only the rows that may have changed since the step before: ``[floor, max count)``, where
+  ``floor`` is the smallest ``count`` of any lane at the previous step (rows below it are
+  final in every lane). Every step is kept; the restore lays the steps' rows over zeros in
+  order, bit for bit;
 - ``save`` copies the state to host memory (so the next, donating step may reuse the
   device buffers) and writes it in the background while the next iteration runs; the next
   ``save``, ``restore`` and ``wait`` wait for it.
@@ -92,24 +94,32 @@ def trim_rows(state, rows: int):
     return state.replace(buffer=buf.replace(**{f: cut(getattr(buf, f)) for f in ROW_FIELDS}))
 
 
-def pad_rows(state, abstract):
-    """Undo ``trim_rows``: zeros back to the capacity of ``abstract``'s dataset."""
-    buf, full = _buffer(state), _buffer(abstract)
-    if buf is None:
-        return state
-    axis = len(buf.count.shape)
-
-    def pad(x, a):
-        widths = [(0, 0)] * x.ndim
-        widths[axis] = (0, a.shape[axis] - x.shape[axis])
-        return jnp.pad(x, widths)
-    return state.replace(buffer=buf.replace(
-        **{f: pad(getattr(buf, f), getattr(full, f)) for f in ROW_FIELDS}))
-
-
 def used_rows(state) -> Optional[int]:
     buf = _buffer(state)
     return None if buf is None else int(np.max(np.asarray(buf.count), initial=0))
+
+
+def final_rows(state) -> int:
+    """Rows below the smallest ``count`` of any lane: final, whatever comes next."""
+    buf = _buffer(state)
+    count = None if buf is None else np.asarray(buf.count)
+    return 0 if count is None or count.size == 0 else int(np.min(count))
+
+
+def row_chunk(state, lo: int, hi: int) -> dict:
+    """The dataset's row fields, rows ``[lo, hi)`` (arrays or abstract shapes alike)."""
+    buf = _buffer(state)
+    axis = len(buf.count.shape)
+
+    def cut(x):
+        shape = tuple(x.shape[:axis]) + (hi - lo,) + tuple(x.shape[axis + 1:])
+        if isinstance(x, jax.ShapeDtypeStruct):
+            return jax.ShapeDtypeStruct(shape, x.dtype)
+        return x[(slice(None),) * axis + (slice(lo, hi),)]
+    return {f: cut(getattr(buf, f)) for f in ROW_FIELDS}
+
+
+FORMAT = 2  # meta["format"]: 2 = rows saved per step since the previous floor
 
 
 def fingerprint(run: dict) -> str:
@@ -122,21 +132,27 @@ class SessionCheckpointer:
         self.run = run
         self.fingerprint = fingerprint(run)
         self.manager = ocp.CheckpointManager(
-            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True))
+            self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=None, create=True))
         self.blocked_s = 0.0  # time the caller spent in save and wait (a benchmark figure)
+        self._floor = 0  # rows final in every lane at the last step saved or restored
 
     def save(self, iteration: int, state: Any, metrics: list) -> None:
         """Start saving step ``iteration``; returns once ``state`` is in host memory, while
         the files are written in the background (``wait`` waits for them)."""
         t0 = time.perf_counter()
-        rows = used_rows(state)
+        rows, items = used_rows(state), {}
         if rows is not None:
-            state = trim_rows(state, rows)
+            lo = min(self._floor, rows)
+            items["rows"] = ocp.args.StandardSave(jax.device_get(to_saveable(row_chunk(state, lo, rows))))
+            floor, rows = final_rows(state), [lo, rows]
+            state = trim_rows(state, 0)
         host = jax.device_get(to_saveable(state))  # the donated device buffers are free after this
         meta = {"fingerprint": self.fingerprint, "run": self.run, "iteration": iteration,
-                "metrics": metrics, "buffer_rows": rows}
+                "metrics": metrics, "buffer_rows": rows, "format": FORMAT}
         self.manager.save(iteration, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(host), meta=ocp.args.JsonSave(meta)))
+            state=ocp.args.StandardSave(host), meta=ocp.args.JsonSave(meta), **items))
+        if rows is not None:
+            self._floor = floor
         self.blocked_s += time.perf_counter() - t0
 
     def wait(self) -> None:
@@ -148,12 +164,7 @@ class SessionCheckpointer:
     def latest(self) -> Optional[int]:
         return self.manager.latest_step()
 
-    def restore(self, abstract_state: Any):
-        """``(iteration, state, metrics)`` of the latest step, checked against this run."""
-        self.wait()
-        step = self.latest()
-        if step is None:
-            return None
+    def _meta(self, step: int) -> dict:
         where = self.directory / str(step)
         try:
             meta = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
@@ -166,15 +177,46 @@ class SessionCheckpointer:
             raise CheckpointError(
                 f"checkpoint {where} belongs to another run (differs in: {', '.join(diff) or 'fingerprint'}); "
                 "refusing to reuse it: choose another --out or rerun with the same settings")
-        rows = meta.get("buffer_rows")
-        stored = abstract_state if rows is None else trim_rows(abstract_state, rows)
+        if meta.get("format") != FORMAT:
+            raise CheckpointError(f"checkpoint {where} was written in another format ({meta.get('format')!r}, "
+                                  f"this version reads {FORMAT}); choose another --out")
+        return meta
+
+    def _item(self, step: int, name: str, abstract):
         try:
-            restored = self.manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(_abstract_saveable(stored))))["state"]
+            return self.manager.restore(step, args=ocp.args.Composite(
+                **{name: ocp.args.StandardRestore(_abstract_saveable(abstract))}))[name]
         except Exception as e:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {where} is corrupt or unreadable ({type(e).__name__}: {e}); "
-                                  "delete it or choose another --out") from e
-        state = _from_saveable(restored, stored)
-        if rows is not None:
-            state = pad_rows(state, abstract_state)
+            raise CheckpointError(f"checkpoint {self.directory / str(step)} is corrupt or unreadable "
+                                  f"({type(e).__name__}: {e}); delete it or choose another --out") from e
+
+    def restore(self, abstract_state: Any):
+        """``(iteration, state, metrics)`` of the latest step, checked against this run."""
+        self.wait()
+        step = self.latest()
+        if step is None:
+            return None
+        meta = self._meta(step)
+        if meta.get("buffer_rows") is None:
+            state = _from_saveable(self._item(step, "state", abstract_state), abstract_state)
+            return meta["iteration"], state, meta["metrics"]
+        stored = trim_rows(abstract_state, 0)
+        state = _from_saveable(self._item(step, "state", stored), stored)
+        # the dataset: every step's rows, in order, over zeros
+        full = _buffer(abstract_state)
+        fields = {f: np.zeros(getattr(full, f).shape, getattr(full, f).dtype) for f in ROW_FIELDS}
+        axis = len(full.count.shape)
+        steps = sorted(s for s in self.manager.all_steps() if s <= step)
+        if steps != list(range(step + 1)):
+            raise CheckpointError(f"checkpoint {self.directory} lacks steps of its dataset (has {steps}, "
+                                  f"needs 0..{step}); delete it or choose another --out")
+        for s in steps:
+            lo, hi = (meta if s == step else self._meta(s))["buffer_rows"]
+            abstract = row_chunk(abstract_state, lo, hi)
+            chunk = _from_saveable(self._item(s, "rows", abstract), abstract)
+            for f in ROW_FIELDS:
+                fields[f][(slice(None),) * axis + (slice(lo, hi),)] = np.asarray(chunk[f])
+        buf = _buffer(state)
+        state = state.replace(buffer=buf.replace(**{f: jnp.asarray(v) for f, v in fields.items()}))
+        self._floor = final_rows(state)
         return meta["iteration"], state, meta["metrics"]

@@ -296,10 +296,12 @@ def test_refit_ablation_refuses_bad_input(argv, message):
     assert str(e.value) == message
 
 
-def test_checkpoint_stores_used_rows_only_and_restores_bit_for_bit(tmp_path):
-    """A session state whose dataset is partly filled: rows past ``count`` are zeros (what
-    the trimmed save relies on), the step on disk holds rows [0, max count) only, and the
-    restore gives back every leaf of the state exactly, typed keys included."""
+def test_checkpoint_stores_new_rows_only_and_restores_bit_for_bit(tmp_path):
+    """A session state whose dataset is partly filled: rows past ``count`` are zeros, and
+    rows below it never change (what the saves rely on). Each step on disk holds only the
+    rows from the previous step's smallest count to its largest, and the restore gives back
+    every leaf of the state exactly, typed keys included; a missing step is refused."""
+    import shutil
     import jax
     import numpy as np
     import orbax.checkpoint as ocp
@@ -317,26 +319,34 @@ def test_checkpoint_stores_used_rows_only_and_restores_bit_for_bit(tmp_path):
     session = make_session(env, make_expert(env), cfg, hp)
     init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
     step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)))
-    state, _ = init(hp, seed_keys(0, 2))
-    state, _ = step(hp, state)
-    buf = state.buffer
-    count = np.asarray(buf.count)
-    rows, capacity = int(count.max()), buf.obs.shape[1]  # [seeds, C, ...]
-    assert 0 < rows < capacity
-    live = np.arange(capacity)[None, :] < count[:, None]
-    for f in checkpoint.ROW_FIELDS:
-        x = np.asarray(getattr(buf, f))
-        assert not np.any(x[~live]), f  # never written past count
-
     ck = checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1})
-    ck.save(1, state, [{"iteration": 1}])
+    states = [init(hp, seed_keys(0, 2))[0]]
+    for i in range(3):
+        if i:
+            states.append(step(hp, states[-1])[0])
+        ck.save(i, states[-1], [{"iteration": i}])
     ck.wait()
-    stored = ck.manager.restore(1, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
-    assert np.asarray(stored["buffer"]["obs"]).shape == (2, rows, buf.obs.shape[-1])
-    it, back, metrics = ck.restore(jax.eval_shape(lambda s: s, state))
-    assert (it, metrics) == (1, [{"iteration": 1}])
+    counts = [np.asarray(s.buffer.count) for s in states]
+    capacity = states[0].buffer.obs.shape[1]  # [seeds, C, ...]
+    assert 0 < counts[2].max() < capacity
+    for f in checkpoint.ROW_FIELDS:
+        x, earlier = np.asarray(getattr(states[2].buffer, f)), np.asarray(getattr(states[1].buffer, f))
+        live = np.arange(capacity)[None, :] < counts[2][:, None]
+        assert not np.any(x[~live]), f  # never written past count
+        for seed in range(2):  # rows below an earlier count never change
+            np.testing.assert_array_equal(x[seed, :counts[1][seed]], earlier[seed, :counts[1][seed]])
+    for i, lo in ((0, 0), (1, counts[0].min()), (2, counts[1].min())):
+        stored = ck.manager.restore(i, args=ocp.args.Composite(rows=ocp.args.StandardRestore()))["rows"]
+        assert np.asarray(stored["obs"]).shape == (2, counts[i].max() - lo, 4), i
+    assert counts[1].min() > 0  # so step 2 stores fewer rows than its count
+    it, back, metrics = checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1}).restore(
+        jax.eval_shape(lambda s: s, states[2]))
+    assert (it, metrics) == (2, [{"iteration": 2}])
     plain = lambda t: jax.tree.map(
         lambda x: jax.random.key_data(x) if checkpoint._is_key(x) else x, t)
-    for a, b in zip(jax.tree.leaves(plain(state)), jax.tree.leaves(plain(back))):
+    for a, b in zip(jax.tree.leaves(plain(states[2])), jax.tree.leaves(plain(back))):
         assert a.shape == b.shape and a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    shutil.rmtree(tmp_path / "ck" / "1")
+    with pytest.raises(checkpoint.CheckpointError, match=r"lacks steps of its dataset \(has \[0, 2\], needs 0..2\)"):
+        checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1}).restore(jax.eval_shape(lambda s: s, states[2]))
