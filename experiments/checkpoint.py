@@ -140,19 +140,18 @@ class SessionCheckpointer:
         """Start saving step ``iteration``; returns once ``state`` is in host memory, while
         the files are written in the background (``wait`` waits for them)."""
         t0 = time.perf_counter()
-        rows, items = used_rows(state), {}
-        if rows is not None:
-            lo = min(self._floor, rows)
-            items["rows"] = ocp.args.StandardSave(jax.device_get(to_saveable(row_chunk(state, lo, rows))))
-            floor, rows = final_rows(state), [lo, rows]
+        hi, items, span, floor = used_rows(state), {}, None, self._floor
+        if hi is not None:  # the dataset's rows that may have changed, [lo, hi), apart
+            lo = min(self._floor, hi)
+            items["rows"] = ocp.args.StandardSave(jax.device_get(to_saveable(row_chunk(state, lo, hi))))
+            span, floor = [lo, hi], final_rows(state)
             state = trim_rows(state, 0)
         host = jax.device_get(to_saveable(state))  # the donated device buffers are free after this
         meta = {"fingerprint": self.fingerprint, "run": self.run, "iteration": iteration,
-                "metrics": metrics, "buffer_rows": rows, "format": FORMAT}
+                "metrics": metrics, "buffer_rows": span, "format": FORMAT}
         self.manager.save(iteration, args=ocp.args.Composite(
             state=ocp.args.StandardSave(host), meta=ocp.args.JsonSave(meta), **items))
-        if rows is not None:
-            self._floor = floor
+        self._floor = floor
         self.blocked_s += time.perf_counter() - t0
 
     def wait(self) -> None:

@@ -1,5 +1,5 @@
 """Where the benchmark's compile time goes: each program's executables (init, iterate, the
-map's trace, BC's derived row), traced + lowered and compiled, timed apart; nothing runs.
+map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|none] [--compile-workers N]
@@ -8,8 +8,11 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart; noth
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
 is that program's alone. The persistent compilation cache stays off, so every compile is
-cold. XLA flags (``XLA_FLAGS``) are recorded with the times: this is how compiler options
-are compared (one process per setting).
+cold. The benchmark's compiler options (``--compiler-options default``, or ``none``) and
+``XLA_FLAGS`` are recorded with the times: this is how XLA options are compared (one
+process per setting; ``experiments/device/compile_flags.sh`` on a GPU). Nothing runs unless
+``--run``: then each program's ``init`` and one ``iterate`` are timed (wall and process CPU
+seconds), so that an option's cost at run time is measured with its saving at compile time.
 """
 
 from __future__ import annotations

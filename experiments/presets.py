@@ -163,8 +163,8 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert)
             # MJX on two CPU cores runs ~5k steps/s: T = 300 with a 400-step cap, and one
-            # 1000-step evaluation episode per seed and round (with 2, the evaluations of
-            # the policies, BC's row and the expert row took ~90 s of the 15 minutes)
+            # 1000-step evaluation episode per seed and round (was 2; halved to fit the
+            # 15-minute target, BENCHMARKS.md, at the cost of noisier per-round returns)
             "quick": dict(n_envs=8, samples_per_iteration=300, n_iterations=3, initial_envs=1,
                           initial_steps=1000, max_steps_per_iteration=400, **WARM_BC_QUICK,
                           n_eval_episodes=1),
