@@ -17,6 +17,13 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 RND_DAGGER_JAX_CACHE=$PWD/.x
 # the log says, per program, whether the persistent cache hit (it missed on resumed GPU calls)
 export JAX_DEBUG_LOG_MODULES=${JAX_DEBUG_LOG_MODULES-jax._src.compiler}
 nvidia-smi -L
+# the benchmark's GPU options (benchmark.COMPILER_OPTIONS) go through Lowered.compile: if this
+# jax refuses them there, fall back to XLA's own options rather than lose the call
+if ! python3 -c "import jax, jax.numpy as jnp; from experiments import benchmark as b
+jax.jit(lambda x: x @ x).lower(jnp.ones((8, 8))).compile(b.compiler_options('default'))"; then
+  echo "paper.sh: compiler options refused by this jax, running with --compiler-options none"
+  COMPILER_FLAG="--compiler-options none"
+fi
 pack() { tar czf $OUT/$1.tgz.part --exclude='checkpoint_*' results/gpu-$1 && mv $OUT/$1.tgz.part $OUT/$1.tgz; }
 for envs in ${@:-racecar maze halfcheetah}; do
   name=${envs//,/-}${METHODS:+_${METHODS//,/-}}
@@ -24,7 +31,7 @@ for envs in ${@:-racecar maze halfcheetah}; do
   if [ $left -le 30 ]; then echo "paper.sh: no time left for $envs"; break; fi
   ( while sleep 30; do [ -d results/gpu-$name ] && pack $name; done ) & snap=$!
   timeout --signal=INT --kill-after=10 $left \
-    python3 -m experiments.benchmark --envs $envs ${METHODS:+--methods $METHODS} --out results/gpu-$name --resume 2>&1 | tee $OUT/$name.log
+    python3 -m experiments.benchmark --envs $envs ${METHODS:+--methods $METHODS} --out results/gpu-$name --resume $COMPILER_FLAG 2>&1 | tee $OUT/$name.log
   echo "paper.sh: $envs exited with $? after $(( $(date +%s) - start )) s"
   kill $snap; wait $snap 2>/dev/null
   pack $name
