@@ -4,7 +4,7 @@
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds 8] [--preset quick|paper] [--out results/NAME] [--resume]
         [--devices N] [--compile-workers N] [--programs auto|split|per-env]
-        [--compiler-options default|none] [--picture-iteration I]
+        [--compiler-options default|deterministic|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -24,6 +24,7 @@ import json
 import os
 import pathlib
 import sys
+import threading
 import time
 from typing import Optional
 
@@ -56,7 +57,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="an env's methods as compiled programs: split (Ensemble-DAgger apart; CPU "
                         "default) or per-env (one program; accelerator default)")
     p.add_argument("--compiler-options", default="default",
-                   help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS) or none")
+                   help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
+                        "deterministic (those, and on a GPU XLA's deterministic ops) or none")
     p.add_argument("--picture-iteration", type=int, default=1,
                    help="collection round whose interventions the maps show (default 1)")
     args = p.parse_args(argv)
@@ -81,8 +83,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         visible = len(jax.devices())
         if not 1 <= args.devices <= visible:
             raise BadInput(f"--devices {args.devices}: allowed 1..{visible} (devices visible: {visible})")
-    if args.compiler_options not in ("default", "none"):
-        raise BadInput(f"--compiler-options {args.compiler_options!r}: allowed: default, none")
+    if args.compiler_options not in COMPILER_CHOICES:
+        raise BadInput(f"--compiler-options {args.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
     if args.programs not in ("auto",) + presets.PROGRAMS:
         raise BadInput(f"--programs {args.programs!r}: allowed: auto, {', '.join(presets.PROGRAMS)}")
     if args.preset is None or args.programs == "auto":
@@ -171,12 +173,34 @@ COMPILER_OPTIONS = {
     "gpu": {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False,
             "xla_gpu_experimental_enable_fusion_autotuner": False},
 }
+# ``--compiler-options deterministic`` adds these. On the H100, two runs of the same
+# executables gave RaceCar's and Maze's sessions bit for bit but not HalfCheetah's (MJX's
+# physics, likely its scatter-adds, which a GPU does with atomics in a varying order): XLA's
+# deterministic ops trade that for speed. The CPU is deterministic already. Its cost is not measured yet.
+DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
+COMPILER_CHOICES = ("default", "deterministic", "none")
+
+
+# Programs compile in threads, but trace and lower one at a time. JAX caches the jaxprs of
+# the jitted helpers that every program calls (jnp.where's, dynamic_update_index_in_dim's,
+# ...), and a lowered module holds one private function per distinct jaxpr: when two
+# threads trace the same helper at once, each makes its own, the module gets extra
+# functions and other names, and its persistent-cache key changes from run to run
+# (2026-12-13: two of the three `init` programs missed a warm cache on the H100). Tracing
+# and lowering hold the GIL anyway; XLA's compile, which does not, still runs in parallel.
+TRACE_LOCK = threading.Lock()
 
 
 def compiler_options(choice: str = "default") -> Optional[dict]:
     """The options for this process's backend (None: XLA's defaults)."""
     import jax
-    return COMPILER_OPTIONS.get(jax.default_backend()) if choice == "default" else None
+    if choice == "none":
+        return None
+    backend = jax.default_backend()
+    options = dict(COMPILER_OPTIONS.get(backend, {}))
+    if choice == "deterministic":
+        options.update(DETERMINISTIC_OPTIONS.get(backend, {}))
+    return options or None
 
 
 class ExpertRow:
@@ -207,7 +231,9 @@ class ExpertRow:
         import jax
         t0 = time.perf_counter()
         evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
-        self.evaluate = evaluate.lower(self.keys).compile(compiler_options(self.args.compiler_options))
+        with TRACE_LOCK:
+            lowered = evaluate.lower(self.keys)
+        self.evaluate = lowered.compile(compiler_options(self.args.compiler_options))
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
@@ -297,7 +323,8 @@ class Program:
         batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
         batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
         init, step = self.seeds.compile(batched_init, batched_step)
-        self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
+        with TRACE_LOCK:
+            self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
         self.init = self._timed("init", lambda: init.lower(self.hp_in, self.keys_in))
         self.step = self._timed("iterate", lambda: step.lower(self.hp_in, self.state_shape))
         self.trace = self.compile_trace()
@@ -312,12 +339,16 @@ class Program:
         return self
 
     def _timed(self, name: str, lower):
-        """``lower()``'s executable, compiled; its lowering and compile times recorded."""
-        t0 = time.perf_counter()
-        lowered = lower()
-        t1 = time.perf_counter()
+        """``lower()``'s executable, compiled; its lowering (under ``TRACE_LOCK``, whose wait
+        is recorded apart) and compile times recorded."""
+        t_wait = time.perf_counter()
+        with TRACE_LOCK:
+            t0 = time.perf_counter()
+            lowered = lower()
+            t1 = time.perf_counter()
         compiled = lowered.compile(compiler_options(self.args.compiler_options))
-        self.compile_parts_s[name] = {"lower": t1 - t0, "compile": time.perf_counter() - t1}
+        self.compile_parts_s[name] = {"lower": t1 - t0, "compile": time.perf_counter() - t1,
+                                      "lock_wait": t0 - t_wait}
         return compiled
 
     def compile_trace(self):

@@ -2,7 +2,7 @@
 map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.compile_times [--envs maze] [--methods ...] [--preset paper]
-        [--programs split|per-env] [--compiler-options default|none] [--compile-workers N]
+        [--programs split|per-env] [--compiler-options default|deterministic|none] [--compile-workers N]
         [--run] [--json PATH]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones

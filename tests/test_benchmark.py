@@ -173,7 +173,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--preset", "huge"], "--preset 'huge': allowed: quick, paper"),
     (["--devices", "2"], "--devices 2: allowed 1..1 (devices visible: 1)"),
     (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env"),
-    (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, none"),
+    (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -216,8 +216,41 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
     parts = rnd["compile_parts_s"]
     assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
-    assert all(v["lower"] > 0 and v["compile"] > 0 for v in parts.values())
+    assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
     assert sum(v["lower"] + v["compile"] for v in parts.values()) <= rnd["compile_time_s"]
+
+
+def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
+    """Tracing two programs at once makes their modules (and so their persistent-cache keys)
+    differ from run to run (``benchmark.TRACE_LOCK``): ``Program._timed`` lowers under the
+    lock, one thread at a time, and compiles outside it, threads overlapping."""
+    import threading
+    import time
+    import types
+
+    spans = {"lower": [], "compile": []}
+
+    def timed_span(kind, result):
+        t0 = time.perf_counter()
+        time.sleep(0.2)
+        spans[kind].append((t0, time.perf_counter()))
+        return result
+
+    compiled = types.SimpleNamespace(compile=lambda options: timed_span("compile", "exe"))
+    programs = [types.SimpleNamespace(args=types.SimpleNamespace(compiler_options="none"), compile_parts_s={})
+                for _ in range(3)]
+    threads = [threading.Thread(target=benchmark.Program._timed,
+                                args=(p, "init", lambda: timed_span("lower", compiled))) for p in programs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    overlaps = lambda spans: sum(a[1] > b[0] and b[1] > a[0] for i, a in enumerate(spans) for b in spans[i + 1:])
+    assert len(spans["lower"]) == len(spans["compile"]) == 3
+    assert overlaps(spans["lower"]) == 0
+    assert overlaps(spans["compile"]) >= 1
+    waits = sorted(p.compile_parts_s["init"]["lock_wait"] for p in programs)
+    assert waits[0] < 0.1 and waits[2] > 0.3  # the last thread waited for two lowerings
 
 
 def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):
@@ -350,3 +383,20 @@ def test_checkpoint_stores_new_rows_only_and_restores_bit_for_bit(tmp_path):
     shutil.rmtree(tmp_path / "ck" / "1")
     with pytest.raises(checkpoint.CheckpointError, match=r"lacks steps of its dataset \(has \[0, 2\], needs 0..2\)"):
         checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1}).restore(jax.eval_shape(lambda s: s, states[2]))
+
+
+def test_compiler_options_per_backend_and_choice(monkeypatch):
+    """``--compiler-options``: the backend's options, those plus XLA's deterministic ops on
+    a GPU (the CPU is deterministic already: the same), or XLA's own (None)."""
+    import jax
+    cpu = {"xla_backend_optimization_level": 1}
+    assert benchmark.compiler_options("default") == benchmark.compiler_options("deterministic") == cpu
+    assert benchmark.compiler_options("none") is None
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    gpu = {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False,
+           "xla_gpu_experimental_enable_fusion_autotuner": False}
+    assert benchmark.compiler_options("default") == gpu
+    assert benchmark.compiler_options("deterministic") == {**gpu, "xla_gpu_deterministic_ops": True}
+    assert benchmark.COMPILER_OPTIONS["gpu"] == gpu  # not changed by the call
+    monkeypatch.setattr(jax, "default_backend", lambda: "tpu")
+    assert benchmark.compiler_options("default") is None
