@@ -181,13 +181,13 @@ DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
 
 
-# Programs compile in threads, but trace and lower one at a time. JAX caches the jaxprs of
+# Programs compile in threads, but trace one at a time. JAX caches the jaxprs of
 # the jitted helpers that every program calls (jnp.where's, dynamic_update_index_in_dim's,
 # ...), and a lowered module holds one private function per distinct jaxpr: when two
 # threads trace the same helper at once, each makes its own, the module gets extra
 # functions and other names, and its persistent-cache key changes from run to run
-# (2026-12-13: two of the three `init` programs missed a warm cache on the H100). Tracing
-# and lowering hold the GIL anyway; XLA's compile, which does not, still runs in parallel.
+# (2026-12-13: two of the three `init` programs missed a warm cache on the H100). Lowering
+# a traced jaxpr to its module, and XLA's compile, still run in parallel.
 TRACE_LOCK = threading.Lock()
 
 
@@ -232,8 +232,8 @@ class ExpertRow:
         t0 = time.perf_counter()
         evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
         with TRACE_LOCK:
-            lowered = evaluate.lower(self.keys)
-        self.evaluate = lowered.compile(compiler_options(self.args.compiler_options))
+            traced = evaluate.trace(self.keys)
+        self.evaluate = traced.lower().compile(compiler_options(self.args.compiler_options))
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
@@ -325,27 +325,28 @@ class Program:
         init, step = self.seeds.compile(batched_init, batched_step)
         with TRACE_LOCK:
             self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
-        self.init = self._timed("init", lambda: init.lower(self.hp_in, self.keys_in))
-        self.step = self._timed("iterate", lambda: step.lower(self.hp_in, self.state_shape))
+        self.init = self._timed("init", lambda: init.trace(self.hp_in, self.keys_in))
+        self.step = self._timed("iterate", lambda: step.trace(self.hp_in, self.state_shape))
         self.trace = self.compile_trace()
         if self.bc_from:
             bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
             lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
             # on several devices the lane's seeds stay sharded: compiled at the first call
-            self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.lower(
+            self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.trace(
                 self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)))
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         return self
 
-    def _timed(self, name: str, lower):
-        """``lower()``'s executable, compiled; its lowering (under ``TRACE_LOCK``, whose wait
-        is recorded apart) and compile times recorded."""
+    def _timed(self, name: str, trace):
+        """``trace()``'s executable (``jit(f).trace(...)``, under ``TRACE_LOCK``), lowered and
+        compiled; its tracing + lowering time, compile time and wait for the lock recorded."""
         t_wait = time.perf_counter()
         with TRACE_LOCK:
             t0 = time.perf_counter()
-            lowered = lower()
-            t1 = time.perf_counter()
+            traced = trace()
+        lowered = traced.lower()
+        t1 = time.perf_counter()
         compiled = lowered.compile(compiler_options(self.args.compiler_options))
         self.compile_parts_s[name] = {"lower": t1 - t0, "compile": time.perf_counter() - t1,
                                       "lock_wait": t0 - t_wait}
@@ -361,7 +362,7 @@ class Program:
         hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
         s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), self.state_shape)
         trace = jax.jit(self.session.trace, static_argnums=2)
-        return self._timed("trace", lambda: trace.lower(hp_j, s_j0, trace_chunks(self.cfg)))
+        return self._timed("trace", lambda: trace.trace(hp_j, s_j0, trace_chunks(self.cfg)))
 
     def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s) -> dict:
         import jax

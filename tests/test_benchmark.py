@@ -222,13 +222,13 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
 
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
     """Tracing two programs at once makes their modules (and so their persistent-cache keys)
-    differ from run to run (``benchmark.TRACE_LOCK``): ``Program._timed`` lowers under the
-    lock, one thread at a time, and compiles outside it, threads overlapping."""
+    differ from run to run (``benchmark.TRACE_LOCK``): ``Program._timed`` traces under the
+    lock, one thread at a time, then lowers and compiles outside it, threads overlapping."""
     import threading
     import time
     import types
 
-    spans = {"lower": [], "compile": []}
+    spans = {"trace": [], "lower": [], "compile": []}
 
     def timed_span(kind, result):
         t0 = time.perf_counter()
@@ -236,21 +236,24 @@ def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once()
         spans[kind].append((t0, time.perf_counter()))
         return result
 
-    compiled = types.SimpleNamespace(compile=lambda options: timed_span("compile", "exe"))
+    lowered = types.SimpleNamespace(compile=lambda options: timed_span("compile", "exe"))
+    traced = types.SimpleNamespace(lower=lambda: timed_span("lower", lowered))
     programs = [types.SimpleNamespace(args=types.SimpleNamespace(compiler_options="none"), compile_parts_s={})
                 for _ in range(3)]
     threads = [threading.Thread(target=benchmark.Program._timed,
-                                args=(p, "init", lambda: timed_span("lower", compiled))) for p in programs]
+                                args=(p, "init", lambda: timed_span("trace", traced))) for p in programs]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     overlaps = lambda spans: sum(a[1] > b[0] and b[1] > a[0] for i, a in enumerate(spans) for b in spans[i + 1:])
-    assert len(spans["lower"]) == len(spans["compile"]) == 3
-    assert overlaps(spans["lower"]) == 0
-    assert overlaps(spans["compile"]) >= 1
+    assert [len(v) for v in spans.values()] == [3, 3, 3]
+    assert overlaps(spans["trace"]) == 0
+    assert overlaps(spans["lower"] + spans["compile"]) >= 1
     waits = sorted(p.compile_parts_s["init"]["lock_wait"] for p in programs)
-    assert waits[0] < 0.1 and waits[2] > 0.3  # the last thread waited for two lowerings
+    assert waits[0] < 0.1 and waits[2] > 0.3  # the last thread waited for two tracings
+    parts = programs[0].compile_parts_s["init"]
+    assert parts["lower"] >= 0.4 and parts["compile"] >= 0.2  # tracing + lowering, then compiling
 
 
 def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):

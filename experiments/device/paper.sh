@@ -24,7 +24,7 @@ nvidia-smi -L
 choice=${COMPILER_OPTIONS:-default}
 COMPILER_FLAG="--compiler-options $choice"
 if ! python3 -c "import jax, jax.numpy as jnp; from experiments import benchmark as b
-jax.jit(lambda x: x @ x).lower(jnp.ones((8, 8))).compile(b.compiler_options('$choice'))"; then
+jax.jit(lambda x: x @ x).trace(jnp.ones((8, 8))).lower().compile(b.compiler_options('$choice'))"; then
   echo "paper.sh: compiler options refused by this jax, running with --compiler-options none"
   COMPILER_FLAG="--compiler-options none"
 fi
