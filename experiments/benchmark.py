@@ -176,7 +176,8 @@ COMPILER_OPTIONS = {
 # ``--compiler-options deterministic`` adds these. On the H100, two runs of the same
 # executables gave RaceCar's and Maze's sessions bit for bit but not HalfCheetah's (MJX's
 # physics, likely its scatter-adds, which a GPU does with atomics in a varying order): XLA's
-# deterministic ops trade that for speed. The CPU is deterministic already. Its cost is not measured yet.
+# deterministic ops trade that for speed. The CPU is deterministic already. Their cost on a
+# GPU is not measured yet.
 DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
 

@@ -2,13 +2,13 @@
 map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.compile_times [--envs maze] [--methods ...] [--preset paper]
-        [--programs split|per-env] [--compiler-options default|deterministic|none] [--compile-workers N]
-        [--run] [--json PATH]
+        [--programs split|per-env] [--compiler-options default|deterministic|none]
+        [--compile-workers N] [--run] [--json PATH]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
 is that program's alone. The persistent compilation cache stays off, so every compile is
-cold. The benchmark's compiler options (``--compiler-options default``, or ``none``) and
+cold. The benchmark's compiler options (``--compiler-options``) and
 ``XLA_FLAGS`` are recorded with the times: this is how XLA options are compared (one
 process per setting; ``experiments/device/compile_flags.sh`` on a GPU). Nothing runs unless
 ``--run``: then each program's ``init`` and one ``iterate`` are timed (wall and process CPU

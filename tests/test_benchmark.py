@@ -403,3 +403,26 @@ def test_compiler_options_per_backend_and_choice(monkeypatch):
     assert benchmark.COMPILER_OPTIONS["gpu"] == gpu  # not changed by the call
     monkeypatch.setattr(jax, "default_backend", lambda: "tpu")
     assert benchmark.compiler_options("default") is None
+
+
+def test_module_hashes_are_the_same_in_threads(capsys):
+    """``experiments.module_hashes``: every executable of the programs (BC's derived row, the
+    expert row, init, iterate, the map's trace), hashed without compiling; again in 2 threads
+    (in this process, whose jaxpr caches the first call filled), the same lines; bad input
+    exits 2; ``Lowered.compile`` is given back afterwards."""
+    import jax.stages
+    from experiments import module_hashes
+    argv = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger,lazy_dagger", "--seeds", "2",
+            "--preset", "tiny"]
+    outputs = []
+    for workers in ("1", "2"):
+        assert module_hashes.main(argv + ["--workers", workers]) == 0
+        outputs.append(capsys.readouterr().out.split("\n"))
+    names = [line.split()[0] for line in outputs[0] if line]
+    assert names == ["jit_bc_row", "jit_evaluate_expert", "jit_init", "jit_iterate", "jit_trace"]
+    assert outputs[0] == outputs[1]
+    assert module_hashes.main(["--seeds", "0"]) == 2
+    assert "--seeds 0: allowed values are integers >= 1" in capsys.readouterr().err
+    assert module_hashes.main(["--workers", "0"]) == 2
+    assert "--workers '0': allowed values are integers >= 1" in capsys.readouterr().err
+    assert jax.stages.Lowered.compile.__name__ == "compile"
