@@ -2,13 +2,17 @@
 
     python -m experiments.benchmark [--envs racecar,maze,halfcheetah]
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
-        [--seeds 8] [--preset quick|paper] [--out results/NAME] [--resume]
+        [--seeds 8] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
+        [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--devices N] [--compile-workers N] [--programs auto|split|per-env]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
-``--resume`` continues an interrupted run and gives the same final metrics. ``--devices``
+``--resume`` continues an interrupted run and gives the same final metrics. ``--seed N``
+runs seeds N, ..., N + seeds - 1 (tuning uses seeds the benchmark does not report, 1000+).
+``--zero-factors`` and ``--threshold-rows`` choose the threshold rule's readings
+(``rnd_dagger_jax/thresholds.py``). ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
 ``split`` (CPU default) or ``per-env`` (accelerator default).
@@ -31,7 +35,9 @@ from typing import Optional
 EXIT_BAD_INPUT = 2
 SCHEMA_FIELDS = ("dataset_size", "task_performance", "context_switches", "expert_frames",
                  "total_expert_time")
-EXTRA_FIELDS = ("watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps")
+EXTRA_FIELDS = ("watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps",
+                "labels_added", "round_frames", "episodes_started", "episodes_finished",
+                "frame_reached", "alarm_frames", "nonfinite_measures", "nonfinite_returns")
 
 
 class BadInput(Exception):
@@ -45,6 +51,12 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--envs", default=",".join(presets.ENVS))
     p.add_argument("--methods", default=",".join(presets.METHODS))
     p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0,
+                   help="first seed: seeds N..N+seeds-1 run (default 0; tune on 1000+)")
+    p.add_argument("--zero-factors", default="off",
+                   help="a threshold factor of 0: off (its criterion is off; default) or literal (threshold 0)")
+    p.add_argument("--threshold-rows", default="heldout",
+                   help="thresholds from the mean over D's held-out slice (default) or its training rows (train)")
     p.add_argument("--preset", default=None, help="quick (CPU default) or paper (GPU default)")
     p.add_argument("--out", default=None, help="output folder (default results/<preset>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -76,6 +88,14 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput("--envs and --methods need at least one name each")
     if args.seeds < 1:
         raise BadInput(f"--seeds {args.seeds}: allowed values are integers >= 1")
+    if args.seed < 0:
+        raise BadInput(f"--seed {args.seed}: allowed values are integers >= 0")
+    from rnd_dagger_jax.config import THRESHOLD_ROWS, ZERO_FACTORS
+    if args.zero_factors not in ZERO_FACTORS:
+        raise BadInput(f"--zero-factors {args.zero_factors!r}: allowed: {', '.join(ZERO_FACTORS)}")
+    if args.threshold_rows not in THRESHOLD_ROWS:
+        raise BadInput(f"--threshold-rows {args.threshold_rows!r}: allowed: {', '.join(THRESHOLD_ROWS)}")
+    args.overrides = {"zero_factor": args.zero_factors, "threshold_rows": args.threshold_rows}
     if args.compile_workers is not None and args.compile_workers < 1:
         raise BadInput(f"--compile-workers {args.compile_workers}: allowed values are integers >= 1")
     if args.devices is not None:
@@ -106,7 +126,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
 
 def run_descriptor(args) -> dict:
     import jax
-    return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "preset": args.preset,
+    return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "first_seed": args.seed,
+            "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows, "preset": args.preset,
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
             "programs": args.programs, "compiler_options": args.compiler_options}
 
@@ -219,11 +240,11 @@ class ExpertRow:
         self.done = self.final.exists()
         if self.done:
             return
-        static, _ = presets.method_settings(env_name, "bc", args.preset)
+        static, _ = presets.method_settings(env_name, "bc", args.preset, args.overrides)
         self.cfg = SessionConfig(method="bc", **static)
         env, expert = presets.ENV_SPECS[env_name].build()
         self.session = make_session(env, expert, self.cfg)
-        keys = seed_keys(0, args.seeds)
+        keys = seed_keys(0, args.seeds, first=args.seed)
         # iteration i's episodes: the seed's key folded with i
         self.keys = jax_fold_iterations(keys, self.cfg.n_iterations + 1)  # [K+1, seeds]
         self.compile_s = None
@@ -256,6 +277,7 @@ class ExpertRow:
                        "context_switches": zeros, "expert_frames": zeros, "total_expert_time": zeros}
                       for i in range(cfg.n_iterations + 1)]
         out = {"env": self.env_name, "method": "expert", "preset": args.preset, "seeds": args.seeds,
+               "seed_numbers": seed_numbers(args),
                "config": _config_record(cfg, {}), "jax_version": jax.__version__, "versions": versions(),
                "device": device_name(), "wall_time_s": self.compile_s + run_s,
                "compile_time_s": self.compile_s, "run_time_s": run_s,
@@ -263,6 +285,11 @@ class ExpertRow:
         self.final.parent.mkdir(parents=True, exist_ok=True)
         self.final.write_text(json.dumps(out, indent=1))
         return {"expert": out}
+
+
+def seed_numbers(args) -> list:
+    """The seeds a run reports: ``--seed`` .. ``--seed + --seeds - 1``."""
+    return list(range(args.seed, args.seed + args.seeds))
 
 
 def jax_fold_iterations(keys, n: int):
@@ -289,17 +316,18 @@ class Program:
         if self.done:
             return
         spec = presets.ENV_SPECS[env_name]
-        _, dynamic = presets.env_settings(env_name, methods, args.preset)
+        _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides)
         # BC trains only on D0: its session is derived from the initial state of a lane
         # that fits its first policy the same way (session.bc_row), so it needs no lane.
         self.bc_from = bc_source(methods, dynamic)
         self.lanes = [m for m in methods if not (m == "bc" and self.bc_from)]
-        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset)
+        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset, args.overrides)
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
         self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
-                            "grid_search": presets.hyperparameter_sources(env_name, m)}
+                            "not_table4": presets.hyperparameter_sources(env_name, m),
+                            "seed_numbers": seed_numbers(args)}
                         for m in methods}
         if self.bc_from:
             self.configs["bc"]["derived_from_initial_state_of"] = self.bc_from
@@ -310,7 +338,7 @@ class Program:
             {**run, "env": env_name, "session_methods": self.lanes, "configs": self.configs})
         self.seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
         self.hp_in = self.seeds.place_hp(self.hp)
-        self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds))
+        self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds, first=args.seed))
         self.compile_s = None
 
     def compile(self) -> "Program":
@@ -368,6 +396,7 @@ class Program:
     def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s) -> dict:
         import jax
         return {"env": self.env_name, "method": method, "preset": self.args.preset, "seeds": self.args.seeds,
+                "seed_numbers": seed_numbers(self.args),
                 "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
                 "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
@@ -586,7 +615,8 @@ def main(argv=None) -> int:
     total = time.perf_counter() - t0
     by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.lead)] for p in programs}
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
-    summary = {"preset": args.preset, "seeds": args.seeds, "envs": args.envs, "methods": args.methods,
+    summary = {"preset": args.preset, "seeds": args.seeds, "first_seed": args.seed, "envs": args.envs,
+               "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
                "compile_workers": workers, "programs_grouping": args.programs,

@@ -1,5 +1,5 @@
-"""What the benchmark runs: each env's builder, its Table 4 hyperparameters (and where our
-own grid search replaced one, ``GRID_SEARCH``), the presets, and the paper's own numbers
+"""What the benchmark runs: each env's builder, its Table 4 hyperparameters (and where we
+replaced one, ``OVERRIDES``, each with its reason), the presets, and the paper's own numbers
 (Tables 1 and 6) to print beside ours.
 
 Table 4 (the paper's best values per env) gives each method's defaults. The paper's
@@ -9,18 +9,26 @@ HG-DAgger's simulated human (our model, see ``rnd_dagger_jax.gates.hg_dagger_gat
 after 3 frames of risk (0.3 s at 10 Hz) and hands back after 10 calm frames.
 
 Table 4 gives HalfCheetah a factor of 0 for Lazy-DAgger's beta_H and Ensemble-DAgger's chi.
-We keep the paper's rule as written (threshold = factor x mean measure over D), so both
-thresholds are 0 and any non-zero discrepancy (Lazy) or doubt (Ensemble) hands the expert
-the controls: on HalfCheetah those two methods collect from expert-driven frames only and
-switch about once per episode. The paper's own counts (312 and 1452 switches) show that its
-runs did not behave so; the text gives no other rule, so we report the literal one
-(BENCHMARKS.md discusses it) and a grid search may replace these defaults.
+Under the library's default reading (``SessionConfig.zero_factor = "off"``, see
+``rnd_dagger_jax/thresholds.py``) a factor of 0 turns its criterion off: Ensemble-DAgger on
+HalfCheetah gates on tau alone. Lazy-DAgger cannot run with beta_H off (it would never take
+over: the library refuses it), so until our grid search chooses it on held-out seeds it
+uses factor 1, the smallest non-zero value of Table 4's list (``OVERRIDES`` records this).
+The literal reading (threshold 0: the expert drives every frame) stays available with
+``--zero-factors literal``.
+
+The collection protocol (``rnd_dagger_jax/rollout.py``): each round starts from fresh
+resets and runs whole episodes until its T labels are in. Each preset's B (``n_envs``) is at
+most T / the env's episode time limit (``EnvSpec.episode_length``), so that DAgger's T labels
+are whole episodes; the width of the accelerator comes from seeds x methods. The step cap
+is ``STEP_CAP_FACTOR`` x T / B frames per env: a method that labels one frame in
+STEP_CAP_FACTOR or fewer may stop short of T, and the metrics and table.md say so.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Dict, Tuple
+from typing import Any, Callable, Dict, Optional, Tuple
 
 from rnd_dagger_jax import spaces
 
@@ -42,6 +50,7 @@ class EnvSpec:
     action_space: spaces.ActionSpace
     task_metric: str
     eval_steps: int
+    episode_length: int  # the env's episode time limit (decisions): B <= T / episode_length
     render: Callable  # render_session(pos, expert_control, done, path, title, env)
     table4: Dict[str, Dict[str, Any]]  # method -> HyperParams fields and static RND knobs
     presets: Dict[str, Dict[str, Any]]  # preset -> SessionConfig fields
@@ -111,6 +120,14 @@ WARM_BC_QUICK = dict(policy_hidden=(128, 128), bc_from_scratch=False, bc_updates
 WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates_initial=16000,
                      bc_updates=4000, rnd_updates_initial=8000, rnd_updates=2000)
 
+STEP_CAP_FACTOR = 20
+
+
+def whole_episodes(n_envs: int, samples: int, **kw) -> dict:
+    """A preset's collection: B envs, T samples a round, the step cap from STEP_CAP_FACTOR."""
+    cap = STEP_CAP_FACTOR * -(-samples // n_envs)
+    return dict(n_envs=n_envs, samples_per_iteration=samples, max_steps_per_iteration=cap, **kw)
+
 
 def _table4(beta, lazy_h, lazy_div, chi, tau, n, lam, hidden, layers, hist, w):
     return {
@@ -126,55 +143,50 @@ def _table4(beta, lazy_h, lazy_div, chi, tau, n, lam, hidden, layers, hist, w):
 
 ENV_SPECS: Dict[str, EnvSpec] = {
     "racecar": EnvSpec(
-        "racecar", _racecar, spaces.Keys(4), "success", 600, _render("envs.racecar"),
+        "racecar", _racecar, spaces.Keys(4), "success", 600, 600, _render("envs.racecar"),
         _table4(0.5, 1.5, 2.0, 1.5, 1.5, 5, 2.0, 32, 0, 10, 30),
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
                          initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            # D0: 10 oracle laps (a lap is ~380 decisions); BC from it: ~0.66 (envs/racecar)
-            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=3, initial_envs=10,
-                          initial_steps=400, max_steps_per_iteration=640, **WARM_BC_QUICK,
-                          n_eval_episodes=32),
-            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=10,
-                          initial_steps=400, max_steps_per_iteration=640, **WARM_BC_PAPER,
-                          n_eval_episodes=256),
+            # D0: 10 oracle laps (a lap is ~380 decisions, the time limit 600); BC from it: ~0.66
+            "quick": dict(**whole_episodes(1, 600), n_iterations=3, initial_envs=10,
+                          initial_steps=400, **WARM_BC_QUICK, n_eval_episodes=32),
+            "paper": dict(**whole_episodes(3, 2000), n_iterations=10, initial_envs=10,
+                          initial_steps=400, **WARM_BC_PAPER, n_eval_episodes=256),
         },
     ),
     "maze": EnvSpec(
-        "maze", _maze, spaces.Composite((spaces.Keys(4), spaces.Box(1))), "success", 300,
+        "maze", _maze, spaces.Composite((spaces.Keys(4), spaces.Box(1))), "success", 300, 300,
         _render("envs.maze", _maze_env),
         _table4(0.8, 2.0, 2.5, 0.5, 3.0, 3, 2.0, 32, 0, 2, 5),
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
                          initial_steps=200, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            "quick": dict(n_envs=16, samples_per_iteration=500, n_iterations=3, initial_envs=16,
+            "quick": dict(**whole_episodes(1, 500), n_iterations=3, initial_envs=16,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
-                          max_steps_per_iteration=640, **WARM_BC_QUICK, n_eval_episodes=32),
-            "paper": dict(n_envs=64, samples_per_iteration=2000, n_iterations=10, initial_envs=32,
+                          **WARM_BC_QUICK, n_eval_episodes=32),
+            "paper": dict(**whole_episodes(6, 2000), n_iterations=10, initial_envs=32,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
-                          max_steps_per_iteration=640, **WARM_BC_PAPER, n_eval_episodes=256),
+                          **WARM_BC_PAPER, n_eval_episodes=256),
         },
     ),
     "halfcheetah": EnvSpec(
-        "halfcheetah", _halfcheetah, spaces.Box(6), "return", 1000, _render("envs.halfcheetah"),
+        "halfcheetah", _halfcheetah, spaces.Box(6), "return", 1000, 1000, _render("envs.halfcheetah"),
         _table4(0.7, 0.0, 1.5, 0.0, 1.5, 5, 2.0, 128, 2, 0, 5),
         {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
-            # D0: one expert episode (BC from 3 or more already matches the expert)
-            # MJX on two CPU cores runs ~5k steps/s: T = 300 with a 400-step cap, and one
-            # 1000-step evaluation episode per seed and round (was 2; halved to fit the
-            # 15-minute target, BENCHMARKS.md, at the cost of noisier per-round returns)
-            "quick": dict(n_envs=8, samples_per_iteration=300, n_iterations=3, initial_envs=1,
-                          initial_steps=1000, max_steps_per_iteration=400, **WARM_BC_QUICK,
-                          n_eval_episodes=1),
-            "paper": dict(n_envs=32, samples_per_iteration=2000, n_iterations=10, initial_envs=1,
-                          initial_steps=1000, max_steps_per_iteration=1250, **WARM_BC_PAPER,
-                          n_eval_episodes=32),
+            # D0: one expert episode (BC from 3 or more already matches the expert).
+            # Quick (MJX on two CPU cores runs ~5k steps/s): one env, T = one episode, and
+            # one 1000-step evaluation episode per seed and round (noisy per-round returns)
+            "quick": dict(**whole_episodes(1, 1000), n_iterations=3, initial_envs=1,
+                          initial_steps=1000, **WARM_BC_QUICK, n_eval_episodes=1),
+            "paper": dict(**whole_episodes(2, 2000), n_iterations=10, initial_envs=1,
+                          initial_steps=1000, **WARM_BC_PAPER, n_eval_episodes=32),
         },
     ),
     "pointreach": EnvSpec(
-        "pointreach", _pointreach, spaces.Keys(4), "success", 40, None,
+        "pointreach", _pointreach, spaces.Keys(4), "success", 40, 40, None,
         _table4(0.5, 1.5, 2.0, 1.5, 1.5, 3, 2.0, 32, 0, 2, 5),
         {
             "tiny": dict(n_envs=4, samples_per_iteration=40, n_iterations=2, initial_envs=2,
@@ -186,20 +198,20 @@ ENV_SPECS: Dict[str, EnvSpec] = {
 
 STATIC_KEYS = {"ensemble_size", "rnd_hidden", "rnd_layers", "history_length"}
 
-# Where our own grid search replaced a Table 4 value (the issue: "Table 4's hyperparameters
-# ... or the best of our own grid search"): env -> method -> {field: (value, where measured)}.
-# RND-DAgger's lambda factor on RaceCar, paper preset, 8 seeds, one H200 (jax 0.11.2,
-# 2026-12-13), `python -m experiments.lambda_sweep --env racecar --preset paper --factors
-# 2,4,6,10`: success after round 10 of 0.800 / 0.846 / 0.956 / 0.920 (2 is Table 4's).
-# On Maze (factors 2,4,6: 0.550 / 0.526 / 0.517) Table 4's 2 stays the best.
-GRID_SEARCH = {
-    "racecar": {"rnd_dagger": {"lambda_factor": (6.0, "experiments/measured/2026-12-13/lambda_racecar_paper.log")}},
+# Where a default is not Table 4's: env -> method -> {field: (value, why)}. Only values chosen
+# on seeds the benchmark does not report belong here (our earlier lambda factor 6 on RaceCar
+# was chosen on the reported seeds 0-7 under the old collection protocol, so it is gone until
+# the grid search chooses on held-out seeds), or a value Table 4 gives that cannot run.
+OVERRIDES = {
+    "halfcheetah": {"lazy_dagger": {"lazy_beta_h_factor": (
+        1.0, "Table 4 gives 0, which turns Lazy-DAgger's only trigger off (zero_factor 'off'); "
+             "1.0 is the smallest non-zero value of Table 4's list, until a grid search on held-out seeds")}},
 }
 
 
 def hyperparameter_sources(env: str, method: str) -> Dict[str, str]:
-    """Field -> where its default comes from, for the fields our grid search set."""
-    return {k: src for k, (_, src) in GRID_SEARCH.get(env, {}).get(method, {}).items()}
+    """Field -> why its default is not Table 4's, for the fields ``OVERRIDES`` sets."""
+    return {k: src for k, (_, src) in OVERRIDES.get(env, {}).get(method, {}).items()}
 
 
 PROGRAMS = ("split", "per-env")
@@ -220,17 +232,19 @@ def method_groups(methods, programs: str = "split"):
     return [g for g in (single, [m for m in methods if m == "ensemble_dagger"]) if g]
 
 
-def method_settings(env: str, method: str, preset: str):
-    """``(SessionConfig kwargs, HyperParams kwargs)`` of one (env, method, preset)."""
+def method_settings(env: str, method: str, preset: str, overrides: Optional[dict] = None):
+    """``(SessionConfig kwargs, HyperParams kwargs)`` of one (env, method, preset);
+    ``overrides``: SessionConfig fields set on top (the benchmark's protocol flags)."""
     spec = ENV_SPECS[env]
     if preset not in spec.presets:
         raise ValueError(f"preset {preset!r} is not defined for env {env!r}; allowed: {', '.join(spec.presets)}")
     static = dict(spec.presets[preset])
     static.update(action_space=spec.action_space, task_metric=spec.task_metric,
                   eval_steps=spec.eval_steps)
+    static.update(overrides or {})
     dynamic = dict(static.pop("hyper", {}))  # the preset's HyperParams (learning rates)
     chosen = {**spec.table4.get(method, {}),
-              **{k: v for k, (v, _) in GRID_SEARCH.get(env, {}).get(method, {}).items()}}
+              **{k: v for k, (v, _) in OVERRIDES.get(env, {}).get(method, {}).items()}}
     for k, v in chosen.items():
         (static if k in STATIC_KEYS else dynamic)[k] = v
     return static, dynamic
@@ -257,33 +271,33 @@ PAPER_TABLE6 = {
 }
 
 
-def method_batch(env: str, methods, preset: str):
+def method_batch(env: str, methods, preset: str, overrides: Optional[dict] = None):
     """One compiled session of several methods (``SessionConfig(method="any")``):
     ``(config, HyperParams stacked over methods, each method's HyperParams kwargs)``."""
     import jax
     import jax.numpy as jnp
     from rnd_dagger_jax import HyperParams, SessionConfig
-    static, dynamic = env_settings(env, methods, preset)
+    static, dynamic = env_settings(env, methods, preset, overrides)
     hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
     cfg = SessionConfig(method="any", any_methods=tuple(methods), **static)
     return cfg, jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
 
 
-def method_session(env: str, methods, preset: str):
+def method_session(env: str, methods, preset: str, overrides: Optional[dict] = None):
     """``method_batch`` and the session built on it: ``(config, HyperParams, session)``."""
     from rnd_dagger_jax import make_session
-    cfg, hp, _ = method_batch(env, methods, preset)
+    cfg, hp, _ = method_batch(env, methods, preset, overrides)
     env_, expert = ENV_SPECS[env].build()
     return cfg, hp, make_session(env_, expert, cfg, hp)
 
 
-def env_settings(env: str, methods, preset: str):
+def env_settings(env: str, methods, preset: str, overrides: Optional[dict] = None):
     """For one compiled session of several methods: the env's static config (the static
     knobs of every method merged: they only matter to the method that reads them) and each
     method's HyperParams kwargs."""
     static, dynamic = {"ensemble_size": 1}, {}
     for m in methods:
-        st, dy = method_settings(env, m, preset)
+        st, dy = method_settings(env, m, preset, overrides)
         static.update(st)
         dynamic[m] = dy
     return static, dynamic

@@ -33,17 +33,17 @@ def _ranked_cells(results, envs, methods, field, skip=()):
             if r is None or m in skip:
                 continue
             v = last(r, field)
-            means[m] = (v.mean(), v.std())
+            means[m] = (v.mean(), v.std(), " †" if short_rounds(r) else "")
         ranked = sorted({round(means[m][0], 6) for m in means if m != "expert"},
                         reverse=not LOWER_IS_BETTER[field])
-        for m, (mu, sd) in means.items():
+        for m, (mu, sd, mark) in means.items():
             text = f"{fmt(mu, field, env)} ± {fmt(sd, field, env)}"
             rank = ranked.index(round(mu, 6)) if m != "expert" else None
             if rank == 0:  # ties share a rank
                 text = f"**{text}**"
             elif rank == 1:
                 text = f"<u>{text}</u>"
-            cells[(env, m)] = text
+            cells[(env, m)] = text + mark
     return cells
 
 
@@ -59,7 +59,8 @@ def table_markdown(results: Dict[Tuple[str, str], dict], preset: str) -> str:
     head2 = " | ".join(f"perf: {e}" for e in envs) + " | " + " | ".join(f"switches: {e}" for e in envs)
     lines = [f"# Results ({preset} preset, {seeds} seeds, mean ± std at the last iteration)", "",
              "Task performance: success rate (racecar, maze) or return (halfcheetah). "
-             "**Best**, <u>second best</u> (the expert row is a reference, not ranked).", "",
+             "**Best**, <u>second best</u> (the expert row is a reference, not ranked). "
+             "†: some rounds stopped short of their quota T (see the protocol table).", "",
              "## Table 1: task performance and context switches (ours)", "",
              f"| method | {head2} |", "|---|" + "---|" * (2 * len(envs))]
     for m in methods:
@@ -81,6 +82,8 @@ def table_markdown(results: Dict[Tuple[str, str], dict], preset: str) -> str:
     lines += ["", f"| total expert time (paper) | {head} |", "|---|" + "---|" * len(envs)]
     for m, row in presets.PAPER_TABLE6.items():
         lines.append(f"| {presets.METHOD_NAMES[m]} | " + " | ".join(row.get(e, "") for e in envs) + " |")
+    lines += protocol_markdown(results, envs, methods)
+    lines += equal_size_markdown(results, envs, methods)
     lines += ["", "## Ran on", ""]
     machines: Dict[Tuple[str, str], list] = {}
     for (e, m), r in sorted(results.items(), key=lambda kv: (envs.index(kv[0][0]), methods.index(kv[0][1]))):
@@ -88,6 +91,92 @@ def table_markdown(results: Dict[Tuple[str, str], dict], preset: str) -> str:
     for (device, jax_version), sessions in machines.items():
         lines.append(f"- {device}, jax {jax_version}: {', '.join(sessions)}")
     return "\n".join(lines) + "\n"
+
+
+COLLECTING = ("dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_dagger")
+
+
+def _rounds(result: dict, field: str) -> np.ndarray:
+    """``[rounds, seeds]`` of a per-round field over the collection rounds (iterations 1..K);
+    an older result without the field gives an empty array."""
+    its = result["iterations"][1:]
+    if not its or field not in its[0]:
+        return np.zeros((0, 0))
+    return np.asarray([it[field] for it in its], dtype=float)
+
+
+def short_rounds(result: dict) -> int:
+    """(round, seed) pairs whose collection stopped short of its quota T."""
+    labels = _rounds(result, "labels_added")
+    quota = result["config"].get("samples_per_iteration")
+    return int(np.sum(labels < quota)) if labels.size and quota else 0
+
+
+def protocol_markdown(results, envs, methods) -> list:
+    """What each collecting method's rounds did: the quota filled or not, episodes, how far
+    into an episode collection went, the alarm rate, non-finite measures and returns."""
+    rows = []
+    for env in envs:
+        for m in methods:
+            r = results.get((env, m))
+            if r is None or m not in COLLECTING or not _rounds(r, "labels_added").size:
+                continue
+            labels, frames = _rounds(r, "labels_added"), _rounds(r, "round_frames")
+            alarm = _rounds(r, "alarm_frames") / np.maximum(frames, 1)
+            quota = r["config"].get("samples_per_iteration")
+            rate = " / ".join(f"{100 * a:.0f}" for a in alarm.mean(1)) if m != "dagger" else "-"
+            bad_m = int(_rounds(r, "nonfinite_measures").sum())
+            bad_r = int(sum(sum(it.get("nonfinite_returns", [0])) for it in r["iterations"]))
+            rows.append(
+                f"| {env} | {presets.METHOD_NAMES[m]} | {quota} | {int(labels.min())} | {short_rounds(r)} "
+                f"| {_rounds(r, 'episodes_finished').mean():.1f} | {_rounds(r, 'frame_reached').mean():.0f} "
+                f"| {frames.mean():.0f} | {rate} | {bad_m} | {bad_r} |")
+    if not rows:
+        return []
+    n_seeds = next(iter(results.values()))["seeds"]
+    return ["", "## Collection protocol: what each round did", "",
+            "Every round starts from fresh resets and runs whole episodes until T labels are in "
+            f"(per seed; means over the rounds and {n_seeds} seeds). *short*: (round, seed) pairs that hit the "
+            "step cap before T; *alarm %*: frames on which the method's trigger fired, per round; "
+            "*non-finite*: frames whose gate measure was NaN/inf (the expert drove them) and "
+            "evaluation episodes whose return was not finite.", "",
+            "| env | method | T | fewest labels in a round | short | episodes finished / round "
+            "| furthest frame / round | frames / round | alarm % per round | non-finite measures | non-finite returns |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"] + rows
+
+
+def _at_size(result: dict, field: str, size: float) -> np.ndarray:
+    """Per seed: ``field`` interpolated at dataset size ``size`` along the seed's curve."""
+    its = result["iterations"]
+    x = np.asarray([it["dataset_size"] for it in its], float)  # [K+1, seeds]
+    y = np.asarray([it[field] for it in its], float)
+    return np.asarray([np.interp(size, x[:, j], y[:, j]) for j in range(x.shape[1])])
+
+
+def equal_size_markdown(results, envs, methods) -> list:
+    """The collecting methods at the same dataset size, per env: the largest size every one
+    of them reached (in every seed), each curve read there (linear between rounds)."""
+    lines = ["", "## At equal dataset size", "",
+             "Per env, the largest dataset size that every collecting method reached in every seed "
+             "(the final size when every quota was filled); each seed's curve is read there "
+             "(linearly between rounds). Mean ± std over seeds.", ""]
+    any_row = False
+    for env in envs:
+        got = [m for m in methods if m in COLLECTING and (env, m) in results]
+        if not got:
+            continue
+        size = min(float(np.min(last(results[(env, m)], "dataset_size"))) for m in got)
+        lines += [f"**{env}** at dataset size {size:.0f}:", "",
+                  "| method | task performance | context switches | total expert time |", "|---|---|---:|---:|"]
+        for m in got:
+            r = results[(env, m)]
+            perf, cs, tet = (_at_size(r, f, size) for f in ("task_performance", "context_switches", "total_expert_time"))
+            sw = "-" if m == "dagger" else f"{cs.mean():.0f} ± {cs.std():.0f}"
+            lines.append(f"| {presets.METHOD_NAMES[m]} | {fmt(perf.mean(), 'task_performance', env)} ± "
+                         f"{fmt(perf.std(), 'task_performance', env)} | {sw} | {tet.mean():.0f} ± {tet.std():.0f} |")
+        lines.append("")
+        any_row = True
+    return lines if any_row else []
 
 
 COLORS = {"expert": "black", "bc": "tab:gray", "dagger": "tab:purple", "lazy_dagger": "tab:orange",

@@ -66,8 +66,10 @@ def hindsight_goals(key, buf: buffer_lib.Buffer, idx: jax.Array, order, position
 def train(
     net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
     key: jax.Array, n_updates: int, batch_size: int, relabel=None,
+    rows: buffer_lib.Rows | None = None,
 ) -> tuple[TrainState, jax.Array]:
-    """``n_updates`` steps of every member on minibatches of the valid rows.
+    """``n_updates`` steps of every member on minibatches of the valid rows (of ``rows``,
+    ``buffer.training_rows``, when given: the held-out slice stays out of the fit).
 
     ``relabel = (goal_slice, achieved_slice, prob)`` turns on hindsight goal relabelling
     (slices as ``(start, stop)`` pairs). Returns the new state and the members' loss ``[N]``
@@ -80,7 +82,7 @@ def train(
     def update(carry, k):
         params, opt_state = carry
         k_idx, k_rel = jax.random.split(k)
-        idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size))(
+        idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size, rows))(
             jax.random.split(k_idx, n)
         )  # [N, batch]
         if relabel is None:

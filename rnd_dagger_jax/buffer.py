@@ -6,6 +6,8 @@ finiteness: a row with a NaN or an infinity is rejected and counted, never train
 
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -82,9 +84,41 @@ def valid(buf: Buffer) -> jax.Array:
     return jnp.arange(buf.capacity) < buf.count
 
 
-def sample_indices(key: jax.Array, buf: Buffer, batch: int) -> jax.Array:
-    """``[batch]`` uniform indices into the valid rows."""
-    return jax.random.randint(key, (batch,), 0, jnp.maximum(buf.count, 1))
+# The held-out slice of D (``thresholds``, ``threshold_rows = "heldout"``): blocks of
+# HOLDOUT_BLOCK consecutive frames of an episode, one block in HOLDOUT_EVERY, staggered
+# over episodes (10% of the rows). Blocks rather than single rows, so that a held-out
+# frame's neighbours (and its historic window) are mostly held out too.
+HOLDOUT_BLOCK = 20
+HOLDOUT_EVERY = 10
+
+
+def heldout(buf: Buffer) -> jax.Array:
+    """``[C]`` bool: valid rows of the held-out slice. Every episode's frames
+    ``t < HOLDOUT_BLOCK`` are held out for episode ids that are multiples of HOLDOUT_EVERY,
+    so the slice is never empty once episode 0 has a row."""
+    block = buf.t // HOLDOUT_BLOCK + buf.episode
+    return valid(buf) & (block % HOLDOUT_EVERY == 0)
+
+
+class Rows(NamedTuple):
+    """The rows a fit samples from: ``order [C]`` puts them first, ``n`` of them."""
+
+    order: jax.Array
+    n: jax.Array
+
+
+def training_rows(buf: Buffer, exclude: Optional[jax.Array] = None) -> Rows:
+    """The valid rows not in ``exclude [C]`` (all valid rows when None)."""
+    use = valid(buf) if exclude is None else valid(buf) & ~exclude
+    order = jnp.argsort(~use, stable=True).astype(jnp.int32)
+    return Rows(order, jnp.sum(use.astype(jnp.int32)))
+
+
+def sample_indices(key: jax.Array, buf: Buffer, batch: int, rows: Optional[Rows] = None) -> jax.Array:
+    """``[batch]`` uniform indices into the valid rows (into ``rows`` when given)."""
+    if rows is None:
+        return jax.random.randint(key, (batch,), 0, jnp.maximum(buf.count, 1))
+    return rows.order[jax.random.randint(key, (batch,), 0, jnp.maximum(rows.n, 1))]
 
 
 def episode_order(buf: Buffer):

@@ -27,6 +27,8 @@ METHODS = ("bc", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_d
 # one compile and one sequence of env steps.
 ANY = "any"
 TASK_METRICS = ("success", "return")
+ZERO_FACTORS = ("off", "literal")  # thresholds.compute: a factor of 0 turns its criterion off, or gives 0
+THRESHOLD_ROWS = ("heldout", "train")  # thresholds: mean over D's held-out slice, or its training rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +70,9 @@ class SessionConfig:
     # Under ANY: the methods its lanes run (None: any of METHODS). What none of them reads is
     # not computed: without RND-DAgger, no RND predictor is trained and no window stored.
     any_methods: Optional[Tuple[str, ...]] = None
+    # The threshold rule's two open readings (rnd_dagger_jax/thresholds.py).
+    zero_factor: str = "off"
+    threshold_rows: str = "heldout"
 
     @property
     def n_members(self) -> int:
@@ -177,6 +182,10 @@ def validate_config(cfg: SessionConfig) -> None:
             f"SessionConfig.policy_hidden = {cfg.policy_hidden!r} is invalid; allowed: "
             "a non-empty tuple of positive ints"
         )
+    for name, allowed in (("zero_factor", ZERO_FACTORS), ("threshold_rows", THRESHOLD_ROWS)):
+        if getattr(cfg, name) not in allowed:
+            raise ValueError(f"SessionConfig.{name} = {getattr(cfg, name)!r} is invalid; allowed: "
+                             + ", ".join(allowed))
     if cfg.task_metric not in TASK_METRICS:
         raise ValueError(
             f"SessionConfig.task_metric = {cfg.task_metric!r} is invalid; allowed: "
@@ -214,6 +223,42 @@ _FACTORS = (
     "hindsight_prob", "lambda_factor", "lazy_beta_h_factor", "ensemble_chi_factor", "ensemble_tau_factor",
     "hg_risk_threshold", "bc_lr", "rnd_lr",
 )
+
+
+# A method whose every trigger is turned off (a factor of 0 under zero_factor = "off")
+# would never hand the expert control and collect nothing: an error, not a silent run.
+_TRIGGERS = {
+    "rnd_dagger": ("lambda_factor",),
+    "lazy_dagger": ("lazy_beta_h_factor",),
+    "ensemble_dagger": ("ensemble_chi_factor", "ensemble_tau_factor"),
+}
+
+
+def validate_triggers(hp: HyperParams, method: str, zero_factor: str = "off") -> None:
+    """Under ``zero_factor = "off"``, refuse lanes of a gated method whose triggers are all
+    0 (for ``method = ANY``: the lanes whose ``hp.method`` is that method)."""
+    import numpy as np
+    if zero_factor != "off":
+        return
+    leaves = [getattr(hp, f) for fs in _TRIGGERS.values() for f in fs] + [hp.method]
+    if any(isinstance(v, jax.core.Tracer) for v in leaves):
+        return
+    shape = np.broadcast_shapes(*(np.shape(np.asarray(v)) for v in leaves))
+    lane_method = np.broadcast_to(np.asarray(hp.method), shape)
+    for name, fields in _TRIGGERS.items():
+        if method == ANY:
+            lanes = lane_method == METHODS.index(name)
+        else:
+            lanes = np.full(shape, method == name)
+        off = lanes.copy()
+        for f in fields:
+            off &= np.broadcast_to(np.asarray(getattr(hp, f)), shape) == 0
+        if np.any(off):
+            got = ", ".join(f"HyperParams.{f} = 0" for f in fields)
+            raise ValueError(
+                f"{got} turns every trigger of {name!r} off under SessionConfig.zero_factor = "
+                f"'off' (it would never hand the expert control); allowed: a factor > 0 for "
+                f"{' or '.join(fields)}, or zero_factor = 'literal' (threshold 0)")
 
 
 def validate_hyperparams(hp: HyperParams, any_method: bool = False,

@@ -26,6 +26,8 @@ class GateState:
     expert_in_control: jax.Array  # [...] bool: the expert drove the previous frame
     calm_frames: jax.Array  # [...] int32: consecutive calm frames inside the intervention
     risky_frames: jax.Array  # [...] int32: consecutive risky frames (HG-DAgger's human)
+    alarm: jax.Array  # [...] bool: the method's trigger fired on this frame
+    nonfinite: jax.Array  # [...] bool: the measure the gate read was NaN or infinite
 
 
 def init_gate(shape=()) -> GateState:
@@ -33,7 +35,20 @@ def init_gate(shape=()) -> GateState:
         expert_in_control=jnp.zeros(shape, bool),
         calm_frames=jnp.zeros(shape, jnp.int32),
         risky_frames=jnp.zeros(shape, jnp.int32),
+        alarm=jnp.zeros(shape, bool),
+        nonfinite=jnp.zeros(shape, bool),
     )
+
+
+def _not_finite(measures, thresholds=()) -> jax.Array:
+    """``[...]`` True where a measure is NaN or infinite, or a threshold is NaN (a threshold
+    of +inf is a criterion turned off, see ``thresholds.compute``)."""
+    bad = jnp.zeros(jnp.shape(measures[0]), bool)
+    for m in measures:
+        bad |= ~jnp.isfinite(m)
+    for t in thresholds:
+        bad |= jnp.isnan(t)
+    return bad
 
 
 def take_over_and_hold(gate: GateState, start: jax.Array, calm: jax.Array, w: jax.Array):
@@ -49,7 +64,16 @@ def take_over_and_hold(gate: GateState, start: jax.Array, calm: jax.Array, w: ja
     holding = gate.expert_in_control & (~calm | (gate.calm_frames < w))
     expert = start | holding
     calm_frames = jnp.where(expert & calm & ~start, gate.calm_frames + 1, 0)
-    return gate.replace(expert_in_control=expert, calm_frames=calm_frames.astype(jnp.int32)), expert
+    return gate.replace(expert_in_control=expert, calm_frames=calm_frames.astype(jnp.int32),
+                        alarm=start), expert
+
+
+def _guarded(gate: GateState, start, calm, w, measures, thresholds=()):
+    """``take_over_and_hold`` where a non-finite measure (or a NaN threshold) is an alarm
+    (never calm), and is recorded in ``gate.nonfinite``."""
+    bad = _not_finite(measures, thresholds)
+    gate, expert = take_over_and_hold(gate, start=start | bad, calm=calm & ~bad, w=w)
+    return gate.replace(nonfinite=bad), expert
 
 
 def rnd_dagger_gate(gate: GateState, rnd_error: jax.Array, lam: jax.Array, w: jax.Array):
@@ -64,20 +88,20 @@ def rnd_dagger_gate(gate: GateState, rnd_error: jax.Array, lam: jax.Array, w: ja
     (counted by the rollout from ``expert_in_control``).
     """
     ood = rnd_error > lam
-    return take_over_and_hold(gate, start=ood, calm=~ood, w=w)
+    return _guarded(gate, ood, ~ood, w, (rnd_error,), (lam,))
 
 
 def lazy_dagger_gate(gate, disc, beta_h, beta_r, w):
     """Lazy-DAgger (Alg. "Lazy-DAgger's Condition", the simplified variant with the true
     discrepancy): take over when ``d > beta_H``, hand back once ``d < beta_R`` (hysteresis),
     held for ``W`` calm frames."""
-    return take_over_and_hold(gate, start=disc > beta_h, calm=disc < beta_r, w=w)
+    return _guarded(gate, disc > beta_h, disc < beta_r, w, (disc,), (beta_h, beta_r))
 
 
 def ensemble_dagger_gate(gate, doubt, disc, chi, tau, w):
     """Ensemble-DAgger: the expert drives while ``doubt > chi or d > tau`` (plus W)."""
     unsafe = (doubt > chi) | (disc > tau)
-    return take_over_and_hold(gate, start=unsafe, calm=~unsafe, w=w)
+    return _guarded(gate, unsafe, ~unsafe, w, (doubt, disc), (chi, tau))
 
 
 def hg_dagger_gate(gate, risk, risk_threshold, reaction_delay, w):
@@ -91,20 +115,22 @@ def hg_dagger_gate(gate, risk, risk_threshold, reaction_delay, w):
     risky = risk > risk_threshold
     risky_frames = jnp.where(risky, gate.risky_frames + 1, 0).astype(jnp.int32)
     gate = gate.replace(risky_frames=risky_frames)
-    return take_over_and_hold(gate, start=risky_frames > reaction_delay, calm=~risky, w=w)
+    return _guarded(gate, risky_frames > reaction_delay, ~risky, w, (risk,))
 
 
 def dagger_gate(gate, key, beta):
     """DAgger: the expert drives each frame with probability ``beta_i`` (per-frame mixing
     of Alg. 1, line 8); every visited frame is labelled."""
     expert = jax.random.bernoulli(key, beta, gate.expert_in_control.shape)
-    return gate.replace(expert_in_control=expert), expert
+    none = jnp.zeros_like(expert)
+    return gate.replace(expert_in_control=expert, alarm=none, nonfinite=none), expert
 
 
 def expert_gate(gate):
     """The expert drives every frame (the initial dataset, the expert reference row)."""
     expert = jnp.ones_like(gate.expert_in_control)
-    return gate.replace(expert_in_control=expert), expert
+    none = jnp.zeros_like(expert)
+    return gate.replace(expert_in_control=expert, alarm=none, nonfinite=none), expert
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,5 +208,5 @@ def apply_gate(method: str, gate: GateState, m: Measures, th, hp, beta, key):
         return expert_gate(gate)
     if method == "bc":  # the policy drives (BC never collects; this serves pictures only)
         expert = jnp.zeros_like(gate.expert_in_control)
-        return gate.replace(expert_in_control=expert), expert
+        return gate.replace(expert_in_control=expert, alarm=expert, nonfinite=expert), expert
     raise ValueError(f"no gate for method {method!r}")

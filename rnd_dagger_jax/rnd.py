@@ -56,12 +56,14 @@ def inputs(buf: buffer_lib.Buffer) -> jax.Array:
 def train(
     target_net, predictor_net, state: RNDState, buf: buffer_lib.Buffer,
     stats: normalize.ObsStats, key: jax.Array, n_updates: int, batch_size: int,
+    rows: buffer_lib.Rows | None = None,
 ) -> tuple[RNDState, jax.Array]:
-    """Fit the predictor on minibatches of the valid rows; returns the final-10% mean loss."""
+    """Fit the predictor on minibatches of the valid rows (of ``rows`` when given); returns
+    the final-10% mean loss."""
     x_all = inputs(buf)
 
     def update(s, k):
-        idx = buffer_lib.sample_indices(k, buf, batch_size)
+        idx = buffer_lib.sample_indices(k, buf, batch_size, rows)
         return train_step(target_net, predictor_net, s, normalize.normalize(stats, x_all[idx]))
 
     state, losses = jax.lax.scan(update, state, jax.random.split(key, n_updates))

@@ -5,8 +5,16 @@ discrepancy and doubt against the expert's action, the env's risk), let the meth
 decide who drives, step the envs, auto-reset the finished ones, and emit the frame's sample
 with its label mask. ``collect`` runs chunks of ``chunk_steps`` frames in a
 ``lax.while_loop`` until exactly T labelled samples have entered the buffer (extra samples
-of the last frame are dropped) or the step cap is hit; after that the envs of a seed are
-frozen, so the next iteration resumes from the exact frame where this one stopped.
+of the last frame are dropped) or the step cap is hit.
+
+The collection protocol, the same for every method: a round starts its B envs from fresh
+resets (the session builds a new carry for every round, ``init_carry``; no episode is
+carried over), runs episodes to their end (auto-reset) until the round's T labels are in,
+and stops where the quota is reached, mid-episode or not. With B at most T / episode length
+(the presets), DAgger's T labels are whole episodes and every method labels states from
+every phase of an episode. ``RoundStats`` records what a round did: labels added (a round
+that hits the step cap first has not filled its quota), frames visited, episodes started and
+finished, the furthest frame reached, alarms and non-finite measures.
 
 Auto-reset uses a pool of fresh reset states drawn once per chunk (one ``reset`` per env per
 chunk, not per step, since a physics reset can cost as much as a step).
@@ -64,6 +72,25 @@ class Counters:
         return Counters(z, z, z, z, z, z, z)
 
 
+@struct.dataclass
+class RoundStats:
+    """What one collection round did, per seed (int32 scalars)."""
+
+    labels: jax.Array  # samples added to D (the quota T unless the step cap stopped it)
+    frames: jax.Array  # frames visited (all B envs)
+    steps: jax.Array  # frames per env (the while loop's steps)
+    episodes_started: jax.Array  # episodes that had at least one frame in the round
+    episodes_finished: jax.Array  # episodes that ended (done) in the round
+    frame_reached: jax.Array  # furthest frame of an episode reached (1-based)
+    alarm_frames: jax.Array  # frames on which the method's trigger fired
+    nonfinite_measures: jax.Array  # frames whose gate measure was NaN or infinite
+
+    @staticmethod
+    def zeros() -> "RoundStats":
+        z = jnp.zeros((), jnp.int32)
+        return RoundStats(z, z, z, z, z, z, z, z)
+
+
 class Frame(NamedTuple):
     """What one frame emits, ``[B, ...]`` each."""
 
@@ -78,6 +105,8 @@ class Frame(NamedTuple):
     t: jax.Array  # int32 frame within the episode
     success: jax.Array  # bool: the episode ended on this frame, successfully
     measures: gates.Measures  # what the gate saw (zeros for measures the method does not use)
+    alarm: jax.Array  # bool: the method's trigger fired
+    nonfinite: jax.Array  # bool: the gate's measure was not finite (the expert drove)
 
 
 def select(pred: jax.Array, on_true, on_false):
@@ -119,8 +148,9 @@ class Rollout:
     def step_batch(self, state, action):
         return self._step(state, action)
 
-    def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode: int = 0) -> RolloutCarry:
-        """``first_episode`` offsets the episode ids (ids grow by ``n_envs`` per episode)."""
+    def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode=0) -> RolloutCarry:
+        """Fresh resets of ``n_envs`` envs. ``first_episode`` (an int or a traced scalar)
+        offsets the episode ids (ids grow by ``n_envs`` per episode)."""
         n_envs = self.cfg.n_envs if n_envs is None else n_envs
         k_env, key = jax.random.split(key)
         state = self.reset_batch(k_env, n_envs)
@@ -168,6 +198,7 @@ class Rollout:
             risk=risk.astype(jnp.float32),
         )
         gate, expert = gates.apply_gate(method, carry.gate, measures, learner.thresholds, hp, beta, k_gate)
+        alarm, nonfinite = gate.alarm, gate.nonfinite
 
         action = jnp.where(expert[:, None], a_exp, a_pi)
         next_state = self.step_batch(state, action)
@@ -183,7 +214,8 @@ class Rollout:
         finite = buffer_lib.finite_rows(obs, a_exp, rnd_input)
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,
                       jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
-                      expert, done, carry.episode, carry.t, success, measures)
+                      expert, done, carry.episode, carry.t, success, measures,
+                      alarm, nonfinite)
         n_expert = jnp.sum(expert.astype(jnp.int32))
         inc = Counters(
             context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),
@@ -200,48 +232,58 @@ class Rollout:
 
     # --- collection -----------------------------------------------------------------------
     def collect(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
-                buf: buffer_lib.Buffer, counters: Counters, quota: int, step_cap: int):
-        """Collect until ``quota`` samples entered ``buf`` (or ``step_cap`` frames).
+                buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int):
+        """Collect until ``quota`` samples entered ``buf`` (or ``step_cap`` frames per env).
 
-        Returns ``(carry, buf, counters, steps)``.
+        Returns ``(carry, buf, counters, stats)`` with ``stats`` a ``RoundStats``.
         """
         start_count = buf.count
         chunk = self.cfg.chunk_steps
         n_envs = carry.history.shape[0]
 
         def cond(c):
-            _, buf, _, added, steps = c
-            return (added < quota) & (steps < step_cap)
+            _, _, _, added, stats = c
+            return (added < quota) & (stats.steps < step_cap)
 
         def body(c):
-            carry, buf, counters, added, steps = c
+            carry, buf, counters, added, stats = c
             k_reset, key = jax.random.split(carry.key)
             pool = self.reset_batch(k_reset, n_envs)
             carry = carry.replace(key=key)
 
             def frame_fn(fc, _):
-                carry, counters, added, steps = fc
-                active = (added < quota) & (steps < step_cap)
+                carry, counters, added, stats = fc
+                active = (added < quota) & (stats.steps < step_cap)
                 new_carry, frame, inc = self.gated_step(method, hp, learner, beta, carry, pool)
                 carry = select(active, new_carry, carry).replace(key=new_carry.key)
                 counters = jax.tree.map(lambda a, b: a + jnp.where(active, b, 0), counters, inc)
                 frame = frame._replace(label=frame.label & active)
                 added = added + jnp.sum(frame.label.astype(jnp.int32))
-                return (carry, counters, added, steps + active.astype(jnp.int32)), frame
+                count = lambda x: jnp.where(active, jnp.sum(x.astype(jnp.int32)), 0)
+                stats = stats.replace(
+                    frames=stats.frames + count(jnp.ones_like(frame.done)),
+                    steps=stats.steps + active.astype(jnp.int32),
+                    episodes_started=stats.episodes_started + count(frame.t == 0),
+                    episodes_finished=stats.episodes_finished + count(frame.done),
+                    frame_reached=jnp.maximum(stats.frame_reached,
+                                              jnp.where(active, jnp.max(frame.t) + 1, 0)),
+                    alarm_frames=stats.alarm_frames + count(frame.alarm),
+                    nonfinite_measures=stats.nonfinite_measures + count(frame.nonfinite))
+                return (carry, counters, added, stats), frame
 
-            (carry, counters, added, steps), frames = jax.lax.scan(
-                frame_fn, (carry, counters, added, steps), None, length=chunk)
+            (carry, counters, added, stats), frames = jax.lax.scan(
+                frame_fn, (carry, counters, added, stats), None, length=chunk)
             flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])  # [chunk*B, ...]
             buf, _, _ = buffer_lib.add(
                 buf, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
                 flat(frames.label), quota - (buf.count - start_count),
                 flat(frames.episode), flat(frames.t))
-            return carry, buf, counters, added, steps
+            return carry, buf, counters, added, stats
 
         zero = jnp.zeros((), jnp.int32)
-        carry, buf, counters, _, steps = jax.lax.while_loop(
-            cond, body, (carry, buf, counters, zero, zero))
-        return carry, buf, counters, steps
+        carry, buf, counters, _, stats = jax.lax.while_loop(
+            cond, body, (carry, buf, counters, zero, RoundStats.zeros()))
+        return carry, buf, counters, stats.replace(labels=buf.count - start_count)
 
     def trace(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, n_chunks: int):
         """The frames of ``n_chunks * chunk_steps`` gated steps, for pictures: ``Frame`` of
@@ -261,8 +303,15 @@ class Rollout:
     # --- evaluation -----------------------------------------------------------------------
     def evaluate(self, act_fn: Callable, key: jax.Array) -> jax.Array:
         """Task performance of ``act_fn(state [E], key) -> action [E, a]`` alone on
+        ``n_eval_episodes`` fresh episodes (``evaluate_counted``'s first value)."""
+        return self.evaluate_counted(act_fn, key)[0]
+
+    def evaluate_counted(self, act_fn: Callable, key: jax.Array):
+        """``(task performance, non-finite episodes)`` of ``act_fn`` alone on
         ``n_eval_episodes`` fresh episodes (one each, at most ``eval_steps`` steps): the
-        success rate, or the mean undiscounted return."""
+        success rate, or the mean undiscounted return. An episode whose return is not
+        finite (NaN physics, an infinite reward) is counted; it stays in a success rate as a
+        failure and is left out of a mean return (NaN when no episode is finite)."""
         e = self.cfg.n_eval_episodes
         k_reset, key = jax.random.split(key)
         state = self.reset_batch(k_reset, e)
@@ -279,7 +328,13 @@ class Rollout:
         zeros = jnp.zeros((e,), jnp.float32)
         (_, _, ret, success), _ = jax.lax.scan(
             body, (state, jnp.zeros((e,), bool), zeros, zeros), jax.random.split(key, self.cfg.eval_steps))
-        return jnp.mean(success) if self.cfg.task_metric == "success" else jnp.mean(ret)
+        finite = jnp.isfinite(ret)
+        n_bad = jnp.sum((~finite).astype(jnp.int32))
+        if self.cfg.task_metric == "success":
+            return jnp.mean(jnp.where(jnp.isfinite(success), success, 0.0)), n_bad
+        n_ok = jnp.sum(finite.astype(jnp.float32))
+        mean = jnp.sum(jnp.where(finite, ret, 0.0)) / jnp.maximum(n_ok, 1.0)
+        return jnp.where(n_ok > 0, mean, jnp.nan), n_bad
 
     def policy_act_fn(self, learner: Learner, method: str, hp):
         def act(state, key):

@@ -5,8 +5,10 @@
 * ``init(hp, key) -> (state, metrics)``: expert-driven initial dataset D (N0 = B x
   initial_steps samples), BC (and RND) trained on it, thresholds, evaluation: iteration 0;
 * ``iterate(hp, state) -> (state, metrics)``: one iteration of Algorithms 1-3: collect until
-  T labelled samples are aggregated into D, retrain BC (and the RND predictor), recompute the
-  thresholds as factor x mean(measure over D), evaluate the policy alone;
+  T labelled samples are aggregated into D (whole episodes from fresh resets, the same
+  protocol for every method: ``rollout``), retrain BC (and the RND predictor), recompute the
+  thresholds as factor x mean(measure over D's held-out slice, ``thresholds``), evaluate the
+  policy alone;
 * ``run(hp, key) -> (state, metrics [K+1])``: the whole session as one ``lax.scan``;
 * ``evaluate_expert(key)``: the expert-only reference row;
 * ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state.
@@ -26,8 +28,9 @@ from flax import struct
 
 from rnd_dagger_jax import bc, gates, networks, normalize, rnd, spaces, thresholds
 from rnd_dagger_jax import buffer as buffer_lib
-from rnd_dagger_jax.config import ANY, HyperParams, SessionConfig, validate_config, validate_hyperparams
-from rnd_dagger_jax.rollout import Counters, Learner, Rollout, RolloutCarry
+from rnd_dagger_jax.config import (ANY, HyperParams, SessionConfig, validate_config, validate_hyperparams,
+                                   validate_triggers)
+from rnd_dagger_jax.rollout import Counters, Learner, Rollout, RolloutCarry, RoundStats
 
 
 @struct.dataclass
@@ -39,7 +42,7 @@ class SessionState:
     stats: normalize.ObsStats
     thresholds: thresholds.Thresholds
     buffer: buffer_lib.Buffer
-    carry: RolloutCarry
+    carry: RolloutCarry  # fresh resets: where the next round's episodes start
     counters: Counters
 
 
@@ -58,6 +61,15 @@ class IterationMetrics:
     episodes: jax.Array
     rejected_nonfinite: jax.Array
     collection_steps: jax.Array  # frames of this iteration's collection (per env)
+    # this round's collection (RoundStats; zeros for iteration 0 and methods that do not collect)
+    labels_added: jax.Array  # T unless the step cap stopped the round first
+    round_frames: jax.Array
+    episodes_started: jax.Array
+    episodes_finished: jax.Array
+    frame_reached: jax.Array
+    alarm_frames: jax.Array
+    nonfinite_measures: jax.Array
+    nonfinite_returns: jax.Array  # evaluation episodes whose return was not finite
     bc_loss: jax.Array
     rnd_loss: jax.Array
     thresholds: thresholds.Thresholds
@@ -79,6 +91,7 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
     validate_config(cfg)
     if hp is not None:
         validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
+        validate_triggers(hp, cfg.method, cfg.zero_factor)
     state = jax.eval_shape(env.reset, jax.random.key(0))
     if state.obs.ndim != 1:
         raise ValueError(f"env.reset(key).obs has shape {state.obs.shape}; expected a flat [obs_dim] vector")
@@ -131,8 +144,17 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     rnd_in = (cfg.history_length + 1) * obs_dim
     rnd_stats = lambda stats: normalize.tile(stats, cfg.history_length + 1)
 
+    zero_off = cfg.zero_factor == "off"
+
+    def calibration_rows(buf):
+        """The rows whose measures set the thresholds, and those the fits train on."""
+        if cfg.threshold_rows == "heldout":
+            held = buffer_lib.heldout(buf)
+            return held, buffer_lib.training_rows(buf, held)
+        return buffer_lib.valid(buf), None
+
     def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
-        valid = buffer_lib.valid(buf)
+        valid, _ = calibration_rows(buf)
         means = bc.member_means(policy_net, space, policy_params, normalize.normalize(stats, buf.obs))
         disc = spaces.discrepancy(buf.action, ro.policy_mean(means, method, hp))
         doubt = spaces.doubt(means)
@@ -157,24 +179,29 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         relabel = None
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
+        _, rows = calibration_rows(s.buffer)
         policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
-                                   bc_updates, cfg.bc_batch_size, relabel)
+                                   bc_updates, cfg.bc_batch_size, relabel, rows)
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
         if trains_rnd:
             rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
-                                            rnd_stats(stats), k_rnd, rnd_updates, cfg.rnd_batch_size)
-        th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer))
+                                            rnd_stats(stats), k_rnd, rnd_updates, cfg.rnd_batch_size, rows)
+        th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer), zero_off)
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
 
-    def metrics_of(s: SessionState, perf, steps, bc_loss, rnd_loss) -> IterationMetrics:
+    def metrics_of(s: SessionState, perf, r: RoundStats, bc_loss, rnd_loss) -> IterationMetrics:
         c = s.counters
         return IterationMetrics(
-            iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf,
+            iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf[0],
             context_switches=c.context_switches, expert_frames=c.expert_frames,
             total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
             env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
-            collection_steps=steps, bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
+            collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
+            episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
+            frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
+            nonfinite_measures=r.nonfinite_measures, nonfinite_returns=perf[1],
+            bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
         )
 
     def init(hp: HyperParams, key: jax.Array):
@@ -194,32 +221,34 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         # The initial dataset: the expert drives its own envs (whole episodes from reset);
         # its cost is not part of the session's counts, but rows it refused (NaN) are.
         d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
-        _, buf, d0, steps = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
-                                       s.counters, cfg.initial_size, cfg.initial_steps)
+        _, buf, d0, d0_round = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
+                                          s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
         s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
-        perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
+        return s, metrics_of(s, perf, RoundStats.zeros().replace(steps=d0_round.steps), bc_loss, rnd_loss)
 
     def iterate(hp: HyperParams, s: SessionState):
-        k_learn, k_eval, key = jax.random.split(s.key, 3)
+        k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
         s = s.replace(key=key)
-        steps = jnp.zeros((), jnp.int32)
+        r = RoundStats.zeros()
         bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
         collects = gates.prop(method, "collects", hp)
         if method == ANY or collects:
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
             beta = hp.beta0 ** s.iteration.astype(jnp.float32)
             quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
-            carry, buf, counters, steps = ro.collect(
+            carry, buf, counters, r = ro.collect(
                 method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
-            s = s.replace(carry=carry, buffer=buf, counters=counters)
+            s = s.replace(buffer=buf, counters=counters)
             learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
             # under ANY, BC's lanes keep the policy of iteration 0, as BC does
             s = select_tree(collects, learned, s)
+            # the next round starts from fresh resets; episode ids keep growing
+            s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
         s = s.replace(iteration=s.iteration + 1)
-        perf = ro.evaluate(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        return s, metrics_of(s, perf, steps, bc_loss, rnd_loss)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
+        return s, metrics_of(s, perf, r, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):
         s, m0 = init(hp, key)
@@ -234,18 +263,18 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         on round i's episodes: K evaluations instead of K rounds. ``hp`` is BC's (its
         thresholds are recomputed with it); equal to ``init`` then K ``iterate`` of BC."""
         means = dataset_means(hp, s0.policy.params, s0.rnd, s0.stats, s0.buffer)
-        s0 = s0.replace(thresholds=thresholds.compute(hp, means))
+        s0 = s0.replace(thresholds=thresholds.compute(hp, means, zero_off))
 
         def round_key(key, _):
-            _, k_eval, key = jax.random.split(key, 3)  # as ``iterate`` splits it
+            _, k_eval, _, key = jax.random.split(key, 4)  # as ``iterate`` splits it
             return key, k_eval
 
         _, eval_keys = jax.lax.scan(round_key, s0.key, None, length=cfg.n_iterations)
         act = ro.policy_act_fn(learner_of(s0), method, hp)
-        perf = jax.vmap(lambda k: ro.evaluate(act, k))(eval_keys)
-        zero = jnp.zeros((), jnp.int32)
-        rounds = jax.vmap(lambda i, p: metrics_of(s0.replace(iteration=i), p, zero, m0.bc_loss, m0.rnd_loss))(
-            jnp.arange(1, cfg.n_iterations + 1, dtype=jnp.int32), perf)
+        perf = jax.vmap(lambda k: ro.evaluate_counted(act, k))(eval_keys)
+        rounds = jax.vmap(lambda i, p, q: metrics_of(s0.replace(iteration=i), (p, q), RoundStats.zeros(),
+                                                     m0.bc_loss, m0.rnd_loss))(
+            jnp.arange(1, cfg.n_iterations + 1, dtype=jnp.int32), *perf)
         first = m0.replace(thresholds=s0.thresholds)
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rounds)
 
@@ -267,9 +296,15 @@ def select_tree(pred, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
-def seed_keys(seed: int, n_seeds: int) -> jax.Array:
-    """Typed keys ``[n_seeds]``; seed ``i``'s key does not depend on ``n_seeds``."""
-    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n_seeds))
+def seed_keys(seed: int, n_seeds: int, first: int = 0) -> jax.Array:
+    """Typed keys ``[n_seeds]`` of seeds ``first, ..., first + n_seeds - 1`` (each seed
+    ``i``'s key is ``fold_in(key(seed), i)``: it does not depend on ``n_seeds``, and
+    ``first = 1000`` gives seeds disjoint from the default 0-7, for tuning)."""
+    for name, v in (("seed", seed), ("n_seeds", n_seeds), ("first", first)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"seed_keys: {name} = {v!r} is invalid; allowed: an int >= 0")
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(
+        first + jnp.arange(n_seeds, dtype=jnp.int32))
 
 
 def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,

@@ -88,23 +88,27 @@ def test_dagger_first_round_is_expert_driven(results):
     assert (m["context_switches"][1] >= B).all()
 
 
-def test_thresholds_equal_factor_times_dataset_mean(results):
+def test_thresholds_equal_factor_times_heldout_mean(results):
+    """The default rule: factor x the measure's mean over D's held-out slice."""
+    from rnd_dagger_jax import buffer as buffer_lib
     session, state, m = results["rnd_dagger"]
     s0 = jax.tree.map(lambda x: x[0], state)
     cfg = session.cfg
     buf = s0.buffer
-    n = int(buf.count)
+    held = np.asarray(buffer_lib.heldout(buf))
+    assert 0 < held.sum() < int(buf.count)
     ro = session.rollout
-    x = normalize.normalize(normalize.tile(s0.stats, cfg.history_length + 1), rnd.inputs(buf)[:n])
+    x = normalize.normalize(normalize.tile(s0.stats, cfg.history_length + 1), rnd.inputs(buf)[held])
     err = rnd.error(ro.rnd_target, ro.rnd_predictor, s0.rnd, x)
     assert float(s0.thresholds.lam) == pytest.approx(float(HP.lambda_factor) * float(jnp.mean(err)), rel=1e-4)
 
     session, state, m = results["lazy_dagger"]
     s0 = jax.tree.map(lambda x: x[0], state)
+    held = np.asarray(buffer_lib.heldout(s0.buffer))
     from rnd_dagger_jax import bc
-    obs_n = normalize.normalize(s0.stats, s0.buffer.obs[: int(s0.buffer.count)])
+    obs_n = normalize.normalize(s0.stats, s0.buffer.obs[held])
     pi = jnp.mean(bc.member_means(ro.policy_net, ro.space, s0.policy.params, obs_n), axis=0)
-    disc = jnp.mean(jnp.sum((s0.buffer.action[: int(s0.buffer.count)] - pi) ** 2, axis=-1))
+    disc = jnp.mean(jnp.sum((s0.buffer.action[held] - pi) ** 2, axis=-1))
     assert float(s0.thresholds.beta_h) == pytest.approx(1.5 * float(disc), rel=1e-4)
     assert float(s0.thresholds.beta_r) == pytest.approx(float(s0.thresholds.beta_h) / 2.0, rel=1e-6)
 
@@ -254,12 +258,12 @@ def test_trace_replays_the_next_collection_round_without_history():
     ones the next collection round sees: same expert-driven frames until T is reached."""
     session = make_session(ENV, EXPERT, config("rnd_dagger", history_length=0, n_iterations=1), HP)
     state, _ = jax.jit(session.init)(HP, jax.random.key(0))
-    frames = jax.jit(session.trace, static_argnums=2)(HP, state, 4)
-    assert frames.pos.shape == (4 * 8, B, 2) and frames.rnd_input.shape == (4 * 8, B, 0)
+    frames = jax.jit(session.trace, static_argnums=2)(HP, state, 16)
+    assert frames.pos.shape == (16 * 8, B, 2) and frames.rnd_input.shape == (16 * 8, B, 0)
     _, m = jax.jit(session.iterate)(HP, state)
     labelled = np.cumsum(np.asarray(frames.expert).sum(axis=1))
     steps = int(np.searchsorted(labelled, T)) + 1  # frames until T labels
-    assert steps <= 32 and int(m.collection_steps) == steps
+    assert steps <= 128 and int(m.collection_steps) == steps
     assert int(m.expert_frames) == int(labelled[steps - 1])
     # the frames carry what the gate saw: an RND alarm hands the frame to the expert
     err, expert = np.asarray(frames.measures.rnd_error), np.asarray(frames.expert)
