@@ -51,7 +51,8 @@ def test_metrics_schema_and_invariants(finished, method):
         for a, b in zip(its, its[1:]):
             assert [y - x for x, y in zip(a["dataset_size"], b["dataset_size"])] == [T, T]
         assert m["config"]["lambda_factor"] == 2.0 and m["config"]["history_length"] == 2
-        assert m["config"]["grid_search"] == {}  # pointreach keeps its Table-4-style defaults
+        assert m["config"]["not_table4"] == {}  # pointreach keeps its Table-4-style defaults
+        assert m["seed_numbers"] == [0, 1] and m["config"]["seed_numbers"] == [0, 1]
 
 
 def test_bc_is_derived_from_the_initial_state_of_a_lane(finished):

@@ -1,0 +1,218 @@
+"""The fair collection protocol and the threshold rule's readings: fresh resets every round,
+whole episodes, per-round statistics, held-out thresholds, zero factors, non-finite
+measures and returns, seeds."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from envs.toy import PointReach, make_expert
+from rnd_dagger_jax import buffer as buffer_lib
+from rnd_dagger_jax import gates, spaces, thresholds
+from rnd_dagger_jax.config import HyperParams, SessionConfig, validate_triggers
+from rnd_dagger_jax.session import make_session, metrics_to_numpy, run_seeds, seed_keys
+
+ENV = PointReach("box")
+EXPERT = make_expert(ENV)
+
+
+# --- gates: alarms and non-finite measures -------------------------------------------------
+
+def test_gate_records_its_alarm_and_a_nonfinite_measure_hands_over():
+    g = gates.init_gate((4,))
+    err = jnp.array([0.1, 2.0, jnp.nan, jnp.inf])
+    g, expert = gates.rnd_dagger_gate(g, err, jnp.float32(1.0), jnp.int32(0))
+    assert expert.tolist() == [False, True, True, True]
+    assert g.alarm.tolist() == [False, True, True, True]
+    assert g.nonfinite.tolist() == [False, False, True, True]
+    # a NaN threshold is not finite either; +inf (a criterion turned off) is
+    g, expert = gates.lazy_dagger_gate(gates.init_gate((2,)), jnp.array([0.5, 0.5]),
+                                       jnp.float32(jnp.nan), jnp.float32(0.1), jnp.int32(0))
+    assert expert.tolist() == [True, True] and g.nonfinite.tolist() == [True, True]
+    g, expert = gates.ensemble_dagger_gate(gates.init_gate((2,)), jnp.array([5.0, 0.0]), jnp.array([0.1, 3.0]),
+                                           jnp.float32(jnp.inf), jnp.float32(1.0), jnp.int32(0))
+    assert expert.tolist() == [False, True] and not g.nonfinite.any()
+
+
+def test_dagger_gate_has_no_alarm():
+    g, expert = gates.dagger_gate(gates.init_gate((64,)), jax.random.key(0), jnp.float32(0.5))
+    assert expert.any() and not g.alarm.any() and not g.nonfinite.any()
+
+
+# --- thresholds: zero factors -------------------------------------------------------------
+
+def test_zero_factor_turns_its_criterion_off_or_gives_zero():
+    hp = HyperParams.create(lambda_factor=2.0, ensemble_chi_factor=0.0, ensemble_tau_factor=1.5,
+                            lazy_beta_h_factor=0.0, lazy_divider=2.0)
+    means = thresholds.DatasetMeans(rnd_error=jnp.float32(0.5), discrepancy=jnp.float32(0.2),
+                                    doubt=jnp.float32(0.1))
+    off = thresholds.compute(hp, means)
+    assert float(off.lam) == 1.0 and float(off.tau) == pytest.approx(0.3)
+    assert np.isinf(float(off.chi)) and np.isinf(float(off.beta_h)) and np.isinf(float(off.beta_r))
+    literal = thresholds.compute(hp, means, zero_off=False)
+    assert float(literal.chi) == 0.0 and float(literal.beta_h) == 0.0 and float(literal.beta_r) == 0.0
+
+
+def test_a_method_with_every_trigger_off_is_refused():
+    hp = HyperParams.create(lazy_beta_h_factor=0.0)
+    with pytest.raises(ValueError) as e:
+        validate_triggers(hp, "lazy_dagger")
+    assert str(e.value) == (
+        "HyperParams.lazy_beta_h_factor = 0 turns every trigger of 'lazy_dagger' off under "
+        "SessionConfig.zero_factor = 'off' (it would never hand the expert control); allowed: a "
+        "factor > 0 for lazy_beta_h_factor, or zero_factor = 'literal' (threshold 0)")
+    validate_triggers(hp, "lazy_dagger", "literal")  # the literal reading runs
+    validate_triggers(hp, "rnd_dagger")  # not Lazy-DAgger's lane
+    # under method = 'any', only the lanes of that method count
+    stacked = jax.tree.map(lambda *x: jnp.stack(x),
+                           HyperParams.create(method="lazy_dagger", lazy_beta_h_factor=1.0),
+                           HyperParams.create(method="ensemble_dagger", ensemble_chi_factor=0.0,
+                                              ensemble_tau_factor=0.0, lazy_beta_h_factor=0.0))
+    with pytest.raises(ValueError, match=r"^HyperParams.ensemble_chi_factor = 0, HyperParams."
+                                         r"ensemble_tau_factor = 0 turns every trigger of 'ensemble_dagger'"):
+        validate_triggers(stacked, "any")
+    cfg = SessionConfig(method="lazy_dagger", action_space=spaces.Box(2), n_envs=2,
+                        samples_per_iteration=20, n_iterations=1, initial_steps=5)
+    with pytest.raises(ValueError, match="turns every trigger of 'lazy_dagger' off"):
+        make_session(ENV, EXPERT, cfg, hp)
+
+
+@pytest.mark.parametrize("field,value,allowed", [("zero_factor", "zero", "off, literal"),
+                                                 ("threshold_rows", "all", "heldout, train")])
+def test_protocol_fields_are_validated(field, value, allowed):
+    cfg = SessionConfig(method="rnd_dagger", action_space=spaces.Box(2), **{field: value})
+    with pytest.raises(ValueError) as e:
+        make_session(ENV, EXPERT, cfg)
+    assert str(e.value) == f"SessionConfig.{field} = {value!r} is invalid; allowed: {allowed}"
+
+
+# --- the held-out slice -------------------------------------------------------------------
+
+def test_heldout_slice_is_blocks_of_frames_and_stays_out_of_the_fits():
+    n = 200
+    buf = buffer_lib.init(256, 1, 1, 0)
+    t = jnp.arange(n) % 100
+    episode = jnp.arange(n) // 100  # two episodes of 100 frames
+    buf, added, _ = buffer_lib.add(buf, jnp.arange(n, dtype=jnp.float32)[:, None], jnp.zeros((n, 1)),
+                                   jnp.zeros((n, 0)), jnp.ones(n, bool), jnp.int32(n), episode, t)
+    held = np.asarray(buffer_lib.heldout(buf))
+    blk = buffer_lib.HOLDOUT_BLOCK
+    # episode 0: frames 0..19 (block 0); episode 1: block 9 is at t >= 180, past its end: none
+    assert held[:n].nonzero()[0].tolist() == list(range(blk)) and not held[n:].any()
+    rows = buffer_lib.training_rows(buf, buffer_lib.heldout(buf))
+    assert int(rows.n) == n - blk
+    idx = np.asarray(buffer_lib.sample_indices(jax.random.key(0), buf, 4096, rows))
+    assert idx.min() >= blk and idx.max() < n and len(set(idx.tolist())) > 150
+
+
+# --- sessions: fresh resets, whole episodes, round statistics ------------------------------
+
+def config(method, **kw):
+    base = dict(method=method, action_space=spaces.Box(2), n_envs=1, samples_per_iteration=80,
+                n_iterations=2, initial_steps=40, initial_envs=2, policy_hidden=(32, 32),
+                bc_updates=100, rnd_updates=100, n_eval_episodes=8, eval_steps=40, chunk_steps=8,
+                max_steps_per_iteration=800)
+    base.update(kw)
+    return SessionConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def dagger_run():
+    hp = HyperParams.create(beta0=0.5)
+    session = make_session(ENV, EXPERT, config("dagger"), hp)
+    state, hist = run_seeds(session, hp, seed_keys(0, 2))
+    return state, metrics_to_numpy(hist)
+
+
+def test_dagger_rounds_start_fresh_and_label_whole_episodes(dagger_run):
+    state, m = dagger_run
+    rounds = slice(1, None)
+    # exactly T labels a round; DAgger labels every frame it visits
+    assert (m["labels_added"][rounds] == 80).all() and (m["round_frames"][rounds] == 80).all()
+    assert (m["collection_steps"][rounds] == 80).all()  # B = 1
+    # episodes of at most 40 frames: every round finishes at least two, from frame 0
+    assert (m["episodes_finished"][rounds] >= 2).all()
+    assert (m["episodes_started"][rounds] >= m["episodes_finished"][rounds]).all()
+    assert (m["frame_reached"][rounds] <= 40).all()
+    assert (m["labels_added"][0] == 0).all() and (m["alarm_frames"] == 0).all()  # DAgger has no trigger
+    # the next round's envs are fresh resets: frame 0, ids above every id in D
+    assert (np.asarray(state.carry.t) == 0).all()
+    assert (np.asarray(state.carry.episode).min(axis=-1)
+            > np.max(np.asarray(state.buffer.episode), axis=-1)).all()
+
+
+def test_each_round_starts_from_frame_zero(dagger_run):
+    """Every round's first labelled row is frame 0 of a new episode (no episode carried over)."""
+    state, _ = dagger_run
+    buf = jax.tree.map(lambda x: np.asarray(x[0]), state.buffer)
+    n0 = 2 * 40
+    for r in range(2):
+        rows = slice(n0 + 80 * r, n0 + 80 * (r + 1))
+        assert buf.t[rows][0] == 0
+        # episodes are not shared between rounds
+        if r:
+            prev = set(buf.episode[n0 + 80 * (r - 1): n0 + 80 * r].tolist())
+            assert not prev & set(buf.episode[rows].tolist())
+
+
+def test_a_short_quota_is_reported():
+    """A step cap of 8 frames cannot give T = 80 labels: the round stops short and
+    labels_added says so."""
+    hp = HyperParams.create(hg_risk_threshold=0.9)
+    session = make_session(ENV, EXPERT, config("rnd_dagger", max_steps_per_iteration=8,
+                                               n_iterations=1), hp)
+    _, hist = run_seeds(session, hp, seed_keys(0, 1))
+    m = metrics_to_numpy(hist)
+    assert int(m["collection_steps"][1, 0]) == 8 and int(m["labels_added"][1, 0]) < 80
+    assert int(m["dataset_size"][1, 0]) == 80 + int(m["labels_added"][1, 0])
+    assert int(m["alarm_frames"][1, 0]) >= int(m["labels_added"][1, 0])  # W = 0: expert frames alarm
+
+
+@struct.dataclass
+class _S:
+    x: jax.Array
+    t: jax.Array
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    info: dict
+
+
+class NaNReturns:
+    """Episodes of 5 steps; every other reset gives a NaN reward."""
+
+    observation_size, action_size = 1, 1
+
+    def reset(self, key):
+        bad = jax.random.bernoulli(key, 0.5)
+        x = jnp.where(bad, 1.0, 0.0)
+        return _S(x, jnp.int32(0), x[None], jnp.float32(0), jnp.float32(0), {})
+
+    def step(self, s, a):
+        t = s.t + 1
+        r = jnp.where(s.x > 0.5, jnp.nan, 1.0)
+        return _S(s.x, t, s.obs, r.astype(jnp.float32), (t >= 5).astype(jnp.float32), {})
+
+
+def test_nonfinite_returns_are_counted_and_kept_out_of_the_mean():
+    env = NaNReturns()
+    expert = lambda s, k: jnp.zeros((1,))
+    cfg = SessionConfig(method="bc", action_space=spaces.Box(1), n_envs=2, samples_per_iteration=10,
+                        n_iterations=1, initial_steps=5, policy_hidden=(8,), bc_updates=5,
+                        n_eval_episodes=64, eval_steps=5, task_metric="return")
+    session = make_session(env, expert, cfg)
+    perf, bad = jax.jit(lambda k: session.rollout.evaluate_counted(session.rollout.expert_act_fn(), k))(
+        jax.random.key(0))
+    assert 10 < int(bad) < 54 and float(perf) == 5.0
+
+
+def test_seed_keys_first_seed():
+    a = np.asarray(jax.random.key_data(seed_keys(0, 8)))
+    b = np.asarray(jax.random.key_data(seed_keys(0, 4, first=4)))
+    np.testing.assert_array_equal(a[4:], b)
+    held = np.asarray(jax.random.key_data(seed_keys(0, 8, first=1000)))
+    assert not (held[:, None] == a[None]).all(-1).any()
+    with pytest.raises(ValueError, match=r"^seed_keys: first = -1 is invalid; allowed: an int >= 0$"):
+        seed_keys(0, 2, first=-1)
