@@ -10,13 +10,21 @@ from typing import Callable, Sequence
 EXIT_BAD_INPUT = 2
 
 
-def parser(doc: str, seeds: int) -> argparse.ArgumentParser:
-    """``--env`` (racecar), ``--preset`` (quick) and ``--seeds``; the tool adds its own."""
+def parser(doc: str, seeds: int, seed: int = 0) -> argparse.ArgumentParser:
+    """``--env`` (racecar), ``--preset`` (quick), ``--seeds`` and ``--seed`` (the first seed:
+    seeds N..N+seeds-1; a tool that chooses hyperparameters defaults to 1000, seeds the
+    benchmark does not report); the tool adds its own."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--env", default="racecar")
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--seeds", type=int, default=seeds)
+    ap.add_argument("--seed", type=int, default=seed, help=f"first seed (default {seed})")
     return ap
+
+
+def check_seed(value: int) -> None:
+    if value < 0:
+        raise ValueError(f"--seed {value}: allowed values are integers >= 0")
 
 
 def check_choice(flag: str, value, allowed: Sequence[str]) -> None:

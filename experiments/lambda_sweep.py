@@ -22,7 +22,7 @@ from experiments import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
 def parse_args(argv):
-    ap = cli.parser(__doc__, seeds=16)
+    ap = cli.parser(__doc__, seeds=16, seed=1000)
     ap.add_argument("--factors", default="2,3,4,6")
     args = ap.parse_args(argv)
     cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
@@ -34,6 +34,7 @@ def parse_args(argv):
     if not args.factors or min(args.factors) <= 0:
         raise ValueError("--factors: allowed values are comma-separated numbers > 0")
     cli.check_positive("--seeds", args.seeds)
+    cli.check_seed(args.seed)
     return args
 
 
@@ -51,11 +52,11 @@ def sweep(args) -> int:
     session = make_session(env, expert, cfg, hp)
     run = jax.jit(jax.vmap(jax.vmap(session.run, in_axes=(None, 0)), in_axes=(0, None)))
     t = time.perf_counter()
-    _, m = run(hp, seed_keys(0, args.seeds))
+    _, m = run(hp, seed_keys(0, args.seeds, first=args.seed))
     m = jax.tree.map(np.asarray, jax.block_until_ready(m))  # [factors, seeds, rounds]
     secs = time.perf_counter() - t
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
-          f"RND-DAgger, {args.seeds} seeds, {secs:.0f} s (compile included)")
+          f"RND-DAgger, {args.seeds} seeds from {args.seed}, {secs:.0f} s (compile included)")
     print("| lambda factor | task performance per round (mean) | last round | context switches | total expert time |")
     print("|---:|---|---:|---:|---:|")
     for j, f in enumerate(args.factors):

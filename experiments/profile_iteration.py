@@ -41,6 +41,7 @@ def parse_args(argv):
         raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
                          f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program)")
     cli.check_positive("--seeds", args.seeds)
+    cli.check_seed(args.seed)
     return args
 
 
@@ -72,7 +73,7 @@ def profile(args) -> int:
 
     both = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
     init = jax.jit(jax.vmap(jax.vmap(session.init, in_axes=(None, 0)), in_axes=(0, None)))
-    (state, _), init_first, init_s = timed(init, hp, seed_keys(0, args.seeds))
+    (state, _), init_first, init_s = timed(init, hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
     _, *rows["iterate (one round)"] = timed(both(session.iterate), hp, state)
     steps, *rows["collect"] = timed(both(collect), hp, state)

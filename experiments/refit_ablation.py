@@ -22,7 +22,7 @@ from experiments import presets
 from rnd_dagger_jax import make_session, seed_keys
 
 
-def run(env_name, methods, preset, seeds, scratch: bool):
+def run(env_name, methods, preset, seeds, scratch: bool, first_seed: int = 0):
     cfg, hp, _ = presets.method_batch(env_name, methods, preset)
     if scratch:
         cfg = dataclasses.replace(cfg, bc_from_scratch=True, bc_updates=cfg.bc_updates_initial or cfg.bc_updates)
@@ -31,7 +31,7 @@ def run(env_name, methods, preset, seeds, scratch: bool):
     over_seeds = jax.vmap(session.run, in_axes=(None, 0))
     run_all = jax.jit(jax.vmap(over_seeds, in_axes=(0, None)))
     t = time.perf_counter()
-    _, m = run_all(hp, seed_keys(0, seeds))
+    _, m = run_all(hp, seed_keys(0, seeds, first=first_seed))
     perf = np.asarray(jax.block_until_ready(m.task_performance))  # [methods, seeds, rounds]
     return perf, time.perf_counter() - t, cfg
 
@@ -42,6 +42,7 @@ def main(argv=None) -> None:
     ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
     ap.add_argument("--methods", default="dagger,hg_dagger,rnd_dagger")
     ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     if args.seeds < 1:
@@ -52,7 +53,7 @@ def main(argv=None) -> None:
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; env {args.env}, preset {args.preset}, "
           f"{args.seeds} seeds")
     for scratch in (False, True):
-        perf, secs, cfg = run(args.env, methods, args.preset, args.seeds, scratch)
+        perf, secs, cfg = run(args.env, methods, args.preset, args.seeds, scratch, args.seed)
         learner = (f"refit from scratch, {cfg.bc_updates} steps a round" if scratch
                    else f"warm start, {cfg.bc_updates} steps a round")
         print(f"{learner} ({secs:.0f} s, compile included):")

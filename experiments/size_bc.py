@@ -33,6 +33,7 @@ def main() -> None:
     ap.add_argument("--env", default="racecar", choices=presets.ENVS)
     ap.add_argument("--grid", default="128x128:2000:256:1e-3,256x256:2000:256:1e-3,256x256:4000:256:1e-3")
     ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=1000, help="first seed (default 1000: not the benchmark's)")
     ap.add_argument("--eval-episodes", type=int, default=64)
     args = ap.parse_args()
     env, expert = presets.ENV_SPECS[args.env].build()
@@ -44,9 +45,9 @@ def main() -> None:
                                             "n_eval_episodes": args.eval_episodes, "ensemble_size": 1})
         hp = HyperParams.create(**{**dynamic, "bc_lr": lr})
         init = jax.jit(jax.vmap(make_session(env, expert, cfg, hp).init, in_axes=(None, 0)))
-        jax.block_until_ready(init(hp, seed_keys(0, args.seeds)))
+        jax.block_until_ready(init(hp, seed_keys(0, args.seeds, first=args.seed)))
         t = time.perf_counter()
-        _, m = init(hp, seed_keys(1, args.seeds))
+        _, m = init(hp, seed_keys(1, args.seeds, first=args.seed))
         perf = np.asarray(jax.block_until_ready(m.task_performance))
         print(f"{'x'.join(map(str, hidden))} steps {steps} batch {batch} lr {lr:g}: success "
               f"{' / '.join(f'{p:.3f}' for p in perf)} (mean {perf.mean():.2f}), BC loss "

@@ -46,3 +46,24 @@ def test_method_groups():
     assert presets.method_groups(["ensemble_dagger"]) == [["ensemble_dagger"]]
     with pytest.raises(ValueError, match=r"^programs 'all': allowed: split, per-env$"):
         presets.method_groups(methods, "all")
+
+
+def test_dagger_finishes_episodes_at_the_paper_presets_collection():
+    """RaceCar at the paper preset's B, T and step cap (small fits, one round, one seed):
+    DAgger's round labels whole laps, every env reaching the end of at least one."""
+    import numpy as np
+    from rnd_dagger_jax import HyperParams, SessionConfig, make_session, metrics_to_numpy, run_seeds, seed_keys
+    static, dyn = presets.method_settings("racecar", "dagger", "paper")
+    static.update(n_iterations=1, bc_updates_initial=50, bc_updates=50, n_eval_episodes=2,
+                  eval_steps=10, policy_hidden=(32,))
+    env, expert = presets.ENV_SPECS["racecar"].build()
+    hp = HyperParams.create(**dyn)
+    session = make_session(env, expert, SessionConfig(method="dagger", **static), hp)
+    _, hist = run_seeds(session, hp, seed_keys(0, 1))
+    m = metrics_to_numpy(hist)
+    b, t = static["n_envs"], static["samples_per_iteration"]
+    assert int(m["labels_added"][1, 0]) == t and int(m["collection_steps"][1, 0]) == -(-t // b)
+    # round 1 drives with beta0^0 = 1 (the expert): laps of ~380 decisions end in success
+    assert int(m["episodes_finished"][1, 0]) >= b
+    assert 300 < int(m["frame_reached"][1, 0]) <= presets.ENV_SPECS["racecar"].episode_length
+    assert np.all(m["episodes_started"][1] >= m["episodes_finished"][1])
