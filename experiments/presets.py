@@ -21,8 +21,9 @@ The collection protocol (``rnd_dagger_jax/rollout.py``): each round starts from 
 resets and runs whole episodes until its T labels are in. Each preset's B (``n_envs``) is at
 most T / the env's episode time limit (``EnvSpec.episode_length``), so that DAgger's T labels
 are whole episodes; the width of the accelerator comes from seeds x methods. The step cap
-is ``STEP_CAP_FACTOR`` x T / B frames per env: a method that labels one frame in
-STEP_CAP_FACTOR or fewer may stop short of T, and the metrics and table.md say so.
+is ``STEP_CAP_FACTOR`` x T / B frames per env (10 x on HalfCheetah's paper preset): a method
+that labels fewer than one frame in that many may stop short of T, and the metrics and
+table.md say so.
 """
 
 from __future__ import annotations
@@ -123,9 +124,10 @@ WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates
 STEP_CAP_FACTOR = 20
 
 
-def whole_episodes(n_envs: int, samples: int, **kw) -> dict:
-    """A preset's collection: B envs, T samples a round, the step cap from STEP_CAP_FACTOR."""
-    cap = STEP_CAP_FACTOR * -(-samples // n_envs)
+def whole_episodes(n_envs: int, samples: int, cap_factor: int = STEP_CAP_FACTOR, **kw) -> dict:
+    """A preset's collection: B envs, T samples a round, a step cap of ``cap_factor`` x T / B
+    frames per env (a method labelling fewer than one frame in ``cap_factor`` stops short)."""
+    cap = cap_factor * -(-samples // n_envs)
     return dict(n_envs=n_envs, samples_per_iteration=samples, max_steps_per_iteration=cap, **kw)
 
 
@@ -181,7 +183,9 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             # one 1000-step evaluation episode per seed and round (noisy per-round returns)
             "quick": dict(**whole_episodes(1, 1000), n_iterations=3, initial_envs=1,
                           initial_steps=1000, **WARM_BC_QUICK, n_eval_episodes=1),
-            "paper": dict(**whole_episodes(2, 2000), n_iterations=10, initial_envs=1,
+            # paper: a cap of 10 x T / B = 10 episodes per env and round (each frame of MJX
+            # is a sequential step on the GPU at this B: the cap bounds the round's time)
+            "paper": dict(**whole_episodes(2, 2000, cap_factor=10), n_iterations=10, initial_envs=1,
                           initial_steps=1000, **WARM_BC_PAPER, n_eval_episodes=32),
         },
     ),
