@@ -21,7 +21,8 @@ The collection protocol (``rnd_dagger_jax/rollout.py``): each round starts from 
 resets and runs whole episodes until its T labels are in. Each preset's B (``n_envs``) is at
 most T / the env's episode time limit (``EnvSpec.episode_length``), so that DAgger's T labels
 are whole episodes; the width of the accelerator comes from seeds x methods. The step cap
-is ``STEP_CAP_FACTOR`` x T / B frames per env (10 x on HalfCheetah's paper preset): a method
+is ``STEP_CAP_FACTOR`` x T / B frames per env (on HalfCheetah 10 x at the paper preset and 4 x
+at the quick one, where each frame is an MJX step): a method
 that labels fewer than one frame in that many may stop short of T, and the metrics and
 table.md say so.
 """
@@ -179,9 +180,11 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=4, samples_per_iteration=100, n_iterations=2, initial_envs=2,
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert).
-            # Quick (MJX on two CPU cores runs ~5k steps/s): one env, T = one episode, and
-            # one 1000-step evaluation episode per seed and round (noisy per-round returns)
-            "quick": dict(**whole_episodes(1, 1000), n_iterations=3, initial_envs=1,
+            # Quick (MJX on two CPU cores runs ~5k steps/s): one env, T = one episode, a cap
+            # of 4 episodes a round (a method must label a quarter of its frames to fill
+            # T: table.md says when it did not), and one 1000-step evaluation episode per
+            # seed and round (noisy per-round returns)
+            "quick": dict(**whole_episodes(1, 1000, cap_factor=4), n_iterations=3, initial_envs=1,
                           initial_steps=1000, **WARM_BC_QUICK, n_eval_episodes=1),
             # paper: a cap of 10 x T / B = 10 episodes per env and round (each frame of MJX
             # is a sequential step on the GPU at this B: the cap bounds the round's time)

@@ -26,11 +26,11 @@ def test_table4_except_the_overrides():
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_presets_collect_whole_episodes(env, preset):
     """B <= T / episode length (DAgger's T labels are whole episodes) and the step cap is
-    STEP_CAP_FACTOR x T / B frames per env (10 x for HalfCheetah's paper preset)."""
+    STEP_CAP_FACTOR x T / B frames per env (HalfCheetah: 10 x at paper, 4 x at quick)."""
     static, _ = presets.method_settings(env, "dagger", preset)
     b, t = static["n_envs"], static["samples_per_iteration"]
     assert b * presets.ENV_SPECS[env].episode_length <= t
-    factor = 10 if (env, preset) == ("halfcheetah", "paper") else presets.STEP_CAP_FACTOR
+    factor = {"paper": 10, "quick": 4}[preset] if env == "halfcheetah" else presets.STEP_CAP_FACTOR
     assert static["max_steps_per_iteration"] == factor * -(-t // b)
 
 
