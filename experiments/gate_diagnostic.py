@@ -18,11 +18,29 @@ computed on every frame, and reports per learner, as the mean over seeds:
   early warning, before the simulated human of HG-DAgger would react;
 - ``risk recall``: P(alarm | risk > 1), the frames that human would take over;
   ``calm alarm``: P(alarm | risk <= 1); ``precision``: P(risk > 1 | alarm);
-- ``AUC``: how well the RND error ranks risky frames above calm ones (0.5: not at all).
+- ``AUC``: how well the RND error ranks risky frames above calm ones (0.5: not at all);
+
+and against oracle disagreement (the learner's deterministic action differs from the
+oracle's on the frame: a key pressed differently, or a continuous part off by more than
+``--box-tol``), what RND-DAgger's labels are for:
+
+- ``disagree``: the fraction of frames where they disagree; ``dis. recall``:
+  P(alarm | disagree); ``dis. precision``: P(disagree | alarm);
+- ``dis. AUC``: how well the RND error ranks disagreeing frames above agreeing ones;
+- ``disc. rho``: Spearman rank correlation of the RND error with the discrepancy
+  ``||a_oracle - pi(s)||^2`` (threshold-free).
+
+The RND input is the preset's unless ``--rnd-floor``, ``--rnd-floor-ratio``, ``--rnd-groups``
+or ``--rnd-goal-relative`` set it (``SessionConfig.rnd_*``), e.g. Maze's position, goal,
+rays pooled into 8 and the goal-relative position:
+
+    python -m experiments.gate_diagnostic --env maze --methods rnd_dagger \
+        --rnd-groups 0:2,3:5,6:137/8 --rnd-goal-relative on
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -33,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import cli, presets
-from rnd_dagger_jax import seed_keys
+from rnd_dagger_jax import bc, make_session, normalize, seed_keys, spaces
 from rnd_dagger_jax.config import ANY, METHODS
 from rnd_dagger_jax.session import learner_of
 
@@ -47,6 +65,13 @@ def parse_args(argv):
     ap.add_argument("--frames", type=int, default=2000, help="frames each learner drives alone")
     ap.add_argument("--before", type=int, default=40, help="frames before a failure that count")
     ap.add_argument("--out", type=pathlib.Path, default=None, help="write the numbers as JSON here")
+    ap.add_argument("--box-tol", type=float, default=0.25,
+                    help="a continuous action part disagrees when off by more than this")
+    ap.add_argument("--rnd-floor", default=None, help="SessionConfig.rnd_std_floor: absolute or relative")
+    ap.add_argument("--rnd-floor-ratio", type=float, default=None, help="SessionConfig.rnd_std_floor_ratio")
+    ap.add_argument("--rnd-groups", default=None,
+                    help="SessionConfig.rnd_groups as start:stop[/bins],... ('none': the whole frame)")
+    ap.add_argument("--rnd-goal-relative", default=None, help="SessionConfig.rnd_goal_relative: on or off")
     args = ap.parse_args(argv)
     cli.check_choice("--env", args.env, ENVS)
     cli.check_choice("--preset", args.preset, ("tiny", "quick", "paper"))
@@ -56,7 +81,65 @@ def parse_args(argv):
         raise ValueError(f"--methods: {', '.join(bad) or 'none given'} not allowed; allowed: {', '.join(LEARNING)}")
     for name in ("seeds", "frames", "before"):
         cli.check_positive(f"--{name}", getattr(args, name))
+    args.rnd = rnd_overrides(args)
     return args
+
+
+def parse_groups(text: str):
+    """``"0:2,3:5,6:137/8"`` -> ``((0, 2, 0), (3, 5, 0), (6, 137, 8))``; ``"none"`` -> None."""
+    if text == "none":
+        return None
+    groups = []
+    for item in text.split(","):
+        try:
+            span, _, bins = item.partition("/")
+            start, stop = span.split(":")
+            groups.append((int(start), int(stop), int(bins or 0)))
+        except ValueError:
+            raise ValueError(f"--rnd-groups: {item!r} not allowed; allowed: start:stop or "
+                             "start:stop/bins, comma-separated, or none") from None
+    return tuple(groups)
+
+
+def rnd_overrides(args) -> dict:
+    """The ``SessionConfig.rnd_*`` fields the flags set (checked by ``make_session``)."""
+    out = {}
+    if args.rnd_floor is not None:
+        out["rnd_std_floor"] = args.rnd_floor
+    if args.rnd_floor_ratio is not None:
+        out["rnd_std_floor_ratio"] = args.rnd_floor_ratio
+    if args.rnd_groups is not None:
+        out["rnd_groups"] = parse_groups(args.rnd_groups)
+    if args.rnd_goal_relative is not None:
+        cli.check_choice("--rnd-goal-relative", args.rnd_goal_relative, ("on", "off"))
+        out["rnd_goal_relative"] = args.rnd_goal_relative == "on"
+    return out
+
+
+def disagree(space, a_pi, a_exp, box_tol: float):
+    """``[..., a] -> [...]`` bool: the two deterministic actions differ (a key, or a
+    continuous part by more than ``box_tol``)."""
+    parts = space.parts if isinstance(space, spaces.Composite) else (space,)
+    out, i = False, 0
+    for p in parts:
+        d = jnp.abs(a_pi[..., i:i + p.size] - a_exp[..., i:i + p.size])
+        out = out | jnp.any(d > (0.5 if isinstance(p, spaces.Keys) else box_tol), axis=-1)
+        i += p.size
+    return out
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Rank correlation (ties share their mean rank)."""
+    ra, rb = ranks(a), ranks(b)
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def ranks(x: np.ndarray) -> np.ndarray:
+    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    last = np.cumsum(counts)
+    return ((last - counts + 1 + last) / 2.0)[inverse]
 
 
 def episode_stats(frames: dict, before: int) -> dict:
@@ -93,6 +176,19 @@ def episode_stats(frames: dict, before: int) -> dict:
         "calm_alarm": float(alarm[~risky].mean()) if (~risky).any() else float("nan"),
         "risky_frames": float(risky.mean()),
         "auc": auc(frames["error"][risky], frames["error"][~risky]),
+        **disagreement_stats(frames),
+    }
+
+
+def disagreement_stats(frames: dict) -> dict:
+    """Alarm selectivity against oracle disagreement (``disagree``, ``discrepancy`` ``[T, B]``)."""
+    alarm, dis, err = frames["alarm"], frames["disagree"], frames["error"]
+    return {
+        "disagree": float(dis.mean()),
+        "disagree_recall": float(alarm[dis].mean()) if dis.any() else float("nan"),
+        "disagree_precision": float(dis[alarm].mean()) if alarm.any() else float("nan"),
+        "disagree_auc": auc(err[dis], err[~dis]),
+        "discrepancy_rho": spearman(err.ravel(), frames["discrepancy"].ravel()),
     }
 
 
@@ -101,10 +197,8 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
     if pos.size == 0 or neg.size == 0:
         return float("nan")
     scores = np.concatenate([pos, neg])
-    _, inverse, counts = np.unique(scores, return_inverse=True, return_counts=True)
-    last = np.cumsum(counts)
-    ranks = ((last - counts + 1 + last) / 2.0)[inverse]  # tied scores share their mean rank
-    return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2) / (pos.size * neg.size))
+    r = ranks(scores)  # tied scores share their mean rank
+    return float((r[:pos.size].sum() - pos.size * (pos.size + 1) / 2) / (pos.size * neg.size))
 
 
 def main(argv=None) -> int:
@@ -112,7 +206,10 @@ def main(argv=None) -> int:
 
 
 def diagnose(args) -> int:
-    cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
+    cfg, hp, _ = presets.method_batch(args.env, args.methods, args.preset)
+    cfg = dataclasses.replace(cfg, **args.rnd)
+    env, expert = presets.ENV_SPECS[args.env].build()
+    session = make_session(env, expert, cfg, hp)
     ro = session.rollout
     n_chunks = -(-args.frames // cfg.chunk_steps)
     bc_index = METHODS.index("bc")
@@ -120,8 +217,12 @@ def diagnose(args) -> int:
     def alone(hp_m, s):
         """The learner of state ``s`` drives alone; every measure on every frame."""
         f = ro.trace(ANY, hp_m.replace(method=jnp.int32(bc_index)), learner_of(s), 1.0, s.carry, n_chunks)
+        means = bc.member_means(ro.policy_net, ro.space, s.policy.params, normalize.normalize(s.stats, f.obs))
+        a_pi = ro.space.act(ro.policy_mean(means, ANY, hp_m))  # what the learner did
         return {"alarm": f.measures.rnd_error > s.thresholds.lam, "done": f.done, "success": f.success,
-                "risk": f.measures.risk, "error": f.measures.rnd_error / s.thresholds.lam}
+                "risk": f.measures.risk, "error": f.measures.rnd_error / s.thresholds.lam,
+                "disagree": disagree(ro.space, a_pi, f.action, args.box_tol),
+                "discrepancy": f.measures.discrepancy}
 
     over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))  # then over methods: [methods, seeds, ...]
     init = jax.jit(jax.vmap(over_seeds(session.init), in_axes=(0, None)))
@@ -132,7 +233,10 @@ def diagnose(args) -> int:
     state, m0 = init(hp, seed_keys(0, args.seeds))
     results = {"env": args.env, "preset": args.preset, "seeds": args.seeds, "frames": n_chunks * cfg.chunk_steps,
                "envs": cfg.n_envs, "before": args.before, "jax_version": jax.__version__,
-               "device": jax.devices()[0].device_kind, "learners": {}}
+               "device": jax.devices()[0].device_kind,
+               "rnd_input": {k: getattr(cfg, k) for k in ("rnd_std_floor", "rnd_std_floor_ratio", "rnd_groups",
+                                                          "rnd_goal_relative")},
+               "learners": {}}
     rounds = {0: (state, m0)}
     for _ in range(cfg.n_iterations):
         state, m = step(hp, state)
@@ -150,14 +254,17 @@ def diagnose(args) -> int:
 
     print(f"jax {jax.__version__} on {results['device']}; {args.env} preset {args.preset}, {args.seeds} seeds; "
           f"each learner drives alone {results['frames']} frames x {cfg.n_envs} envs; "
-          f"{results['wall_time_s']:.0f} s")
+          f"{results['wall_time_s']:.0f} s; RND input {results['rnd_input']}")
     print(f"| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
-          f"| onset recall | risk recall | calm alarm | precision | risky frames | AUC |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          f"| onset recall | risk recall | calm alarm | precision | risky frames | AUC "
+          f"| disagree | dis. recall | dis. precision | dis. AUC | disc. rho |")
+    print("|---|" + "---:|" * 15)
     for name, r in results["learners"].items():
         print(f"| {name} | {r['task_performance']:.3f} | {r['alarm']:.3f} | {r['fail_per_1000']:.2f} | "
               f"{r['fail_recall']:.2f} | {r['onset_recall']:.2f} | {r['risk_recall']:.3f} | "
-              f"{r['calm_alarm']:.3f} | {r['alarm_precision']:.2f} | {r['risky_frames']:.3f} | {r['auc']:.2f} |")
+              f"{r['calm_alarm']:.3f} | {r['alarm_precision']:.2f} | {r['risky_frames']:.3f} | {r['auc']:.2f} | "
+              f"{r['disagree']:.3f} | {r['disagree_recall']:.3f} | {r['disagree_precision']:.2f} | "
+              f"{r['disagree_auc']:.2f} | {r['discrepancy_rho']:.2f} |")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=1))

@@ -68,6 +68,14 @@ class SessionConfig:
     # Under ANY: the methods its lanes run (None: any of METHODS). What none of them reads is
     # not computed: without RND-DAgger, no RND predictor is trained and no window stored.
     any_methods: Optional[Tuple[str, ...]] = None
+    # RND's input (rnd.InputSpec, rnd.features): the std floor of its standardisation
+    # ("absolute": 1e-3 alone; "relative": also rnd_std_floor_ratio x the median std), the
+    # feature groups it sees ((start, stop, bins) triples, weighted equally; None: the
+    # whole observation) and the goal-relative position (goal_slice - achieved_slice).
+    rnd_std_floor: str = "relative"
+    rnd_std_floor_ratio: float = 0.1
+    rnd_groups: Optional[Tuple[Tuple[int, int, int], ...]] = None
+    rnd_goal_relative: bool = False
 
     @property
     def n_members(self) -> int:

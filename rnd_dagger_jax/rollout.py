@@ -154,9 +154,8 @@ class Rollout:
 
         window = rnd.history_flat(carry.history)  # [B, (H+1) d]
         if gates.computes_rnd(self.cfg):
-            rnd_stats = normalize.tile(learner.stats, self.cfg.history_length + 1)
             rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
-                                  normalize.normalize(rnd_stats, window))
+                                  rnd.features(rnd.input_spec(self.cfg), learner.stats, window))
         else:
             rnd_error = jnp.zeros((n,), jnp.float32)
         risk = state.info.get("risk", jnp.zeros((n,), jnp.float32)) if method in ("hg_dagger", ANY) \

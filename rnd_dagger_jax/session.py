@@ -106,6 +106,7 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
         raise ValueError(
             f"SessionConfig.goal_slice = {cfg.goal_slice!r} / achieved_slice = {cfg.achieved_slice!r} "
             f"reach past the observation size {obs_dim}")
+    rnd.validate_input(cfg, obs_dim)
     if cfg.task_metric == "success" and "success" not in state.info:
         raise ValueError(
             "SessionConfig.task_metric = 'success' needs state.info['success'] from the env; "
@@ -128,8 +129,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     policy_net = networks.policy_network(cfg.policy_hidden, space.out_size)
     rnd_target, rnd_predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
     ro = Rollout(env, expert, cfg, policy_net, rnd_target, rnd_predictor)
-    rnd_in = (cfg.history_length + 1) * obs_dim
-    rnd_stats = lambda stats: normalize.tile(stats, cfg.history_length + 1)
+    rnd_spec = rnd.input_spec(cfg)
+    rnd_in = rnd.input_width(rnd_spec, obs_dim, cfg.history_length + 1)
 
     def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
         valid = buffer_lib.valid(buf)
@@ -138,7 +139,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         doubt = spaces.doubt(means)
         if trains_rnd:
             err = rnd.error(rnd_target, rnd_predictor, rnd_state,
-                            normalize.normalize(rnd_stats(stats), rnd.inputs(buf)))
+                            rnd.features(rnd_spec, stats, rnd.inputs(buf)))
         else:
             err = jnp.zeros_like(disc)
         m = lambda v: thresholds.masked_mean(v, valid)
@@ -162,7 +163,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
         if trains_rnd:
             rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
-                                            rnd_stats(stats), k_rnd, rnd_updates, cfg.rnd_batch_size)
+                                            stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec)
         th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer))
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
