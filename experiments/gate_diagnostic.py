@@ -176,7 +176,7 @@ def episode_stats(frames: dict, before: int) -> dict:
         "calm_alarm": float(alarm[~risky].mean()) if (~risky).any() else float("nan"),
         "risky_frames": float(risky.mean()),
         "auc": auc(frames["error"][risky], frames["error"][~risky]),
-        **disagreement_stats(frames),
+        **(disagreement_stats(frames) if "disagree" in frames else {}),
     }
 
 

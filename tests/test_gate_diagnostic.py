@@ -1,9 +1,11 @@
 """experiments.gate_diagnostic: its numbers on hand-made frames, and its bad-input messages."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from experiments import gate_diagnostic as gd
+from rnd_dagger_jax import spaces
 
 
 def test_auc_is_the_mann_whitney_probability():
@@ -56,7 +58,39 @@ def test_a_risk_onset_is_warned_only_by_an_alarm_of_its_episode_within_the_windo
     assert stats([5], 20)["onset_recall"] == 1.0
 
 
+def test_disagreement_numbers():
+    alarm = np.array([[True, True, False, False, False]]).T
+    dis = np.array([[True, False, True, False, False]]).T
+    error = np.array([[3.0, 2.0, 1.0, 0.5, 0.5]]).T
+    disc = np.array([[0.9, 0.1, 0.4, 0.0, 0.05]]).T
+    s = gd.disagreement_stats({"alarm": alarm, "disagree": dis, "error": error, "discrepancy": disc})
+    assert (s["disagree"], s["disagree_recall"], s["disagree_precision"]) == (0.4, 0.5, 0.5)
+    # disagreeing errors {3, 1} above agreeing {2, 0.5, 0.5}: pairs won 3 + 2 of 6
+    assert s["disagree_auc"] == pytest.approx(5 / 6)
+    # ranks of the error 5 4 3 1.5 1.5 against those of the discrepancy 5 3 4 1 2
+    assert s["discrepancy_rho"] == pytest.approx(np.corrcoef([5, 4, 3, 1.5, 1.5], [5, 3, 4, 1, 2])[0, 1])
+
+
+def test_disagree_reads_keys_exactly_and_continuous_parts_within_a_tolerance():
+    space = spaces.Composite((spaces.Keys(2), spaces.Box(1)))
+    a_exp = jnp.array([[1.0, 0.0, 0.5]] * 3)
+    a_pi = jnp.array([[1.0, 0.0, 0.7], [1.0, 0.0, 0.9], [0.0, 0.0, 0.5]])
+    assert gd.disagree(space, a_pi, a_exp, 0.25).tolist() == [False, True, True]
+
+
+def test_rnd_flags_become_session_config_fields():
+    args = gd.parse_args(["--rnd-floor", "absolute", "--rnd-groups", "0:2,3:5,6:137/8",
+                          "--rnd-goal-relative", "on"])
+    assert args.rnd == {"rnd_std_floor": "absolute", "rnd_groups": ((0, 2, 0), (3, 5, 0), (6, 137, 8)),
+                        "rnd_goal_relative": True}
+    assert gd.parse_args([]).rnd == {}
+    assert gd.parse_groups("none") is None
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["--rnd-groups", "0-2"], "--rnd-groups: '0-2' not allowed; allowed: start:stop or start:stop/bins, "
+                              "comma-separated, or none"),
+    (["--rnd-goal-relative", "yes"], "--rnd-goal-relative: 'yes' not allowed; allowed: on, off"),
     (["--env", "halfcheetah"], "--env: 'halfcheetah' not allowed; allowed: racecar, maze"),
     (["--preset", "huge"], "--preset: 'huge' not allowed; allowed: tiny, quick, paper"),
     (["--methods", "rnd_dagger,bc"], "--methods: bc not allowed; allowed: dagger, lazy_dagger, hg_dagger, rnd_dagger"),

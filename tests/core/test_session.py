@@ -95,7 +95,7 @@ def test_thresholds_equal_factor_times_dataset_mean(results):
     buf = s0.buffer
     n = int(buf.count)
     ro = session.rollout
-    x = normalize.normalize(normalize.tile(s0.stats, cfg.history_length + 1), rnd.inputs(buf)[:n])
+    x = rnd.features(rnd.input_spec(cfg), s0.stats, rnd.inputs(buf)[:n])
     err = rnd.error(ro.rnd_target, ro.rnd_predictor, s0.rnd, x)
     assert float(s0.thresholds.lam) == pytest.approx(float(HP.lambda_factor) * float(jnp.mean(err)), rel=1e-4)
 
