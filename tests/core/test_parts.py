@@ -105,10 +105,10 @@ def test_rnd_scores_far_states_above_the_training_distribution():
     target, pred = networks.rnd_networks(32, 0, 64)
     st = rnd.init(target, pred, jax.random.key(0), 4, 1e-3)
     st, _ = jax.jit(lambda s: rnd.train(target, pred, s, buf, stats, jax.random.key(1), 1500, 256))(st)
-    inside = rnd.error(target, pred, st, normalize.normalize(stats, obs))
+    inside = rnd.error(target, pred, st, rnd.features(rnd.InputSpec(), stats, obs))
     start = obs[jnp.linalg.norm(obs[:, :2], axis=1) > 0.5]
     far = start.at[:, :2].set(-start[:, :2])  # the far side of the ring: never visited
-    outside = rnd.error(target, pred, st, normalize.normalize(stats, far))
+    outside = rnd.error(target, pred, st, rnd.features(rnd.InputSpec(), stats, far))
     assert float(jnp.mean(outside)) > 5.0 * float(jnp.mean(inside))
     assert float(jnp.quantile(outside, 0.5)) > float(jnp.quantile(inside, 0.95))
 
