@@ -73,6 +73,14 @@ class SessionConfig:
     # The threshold rule's two open readings (rnd_dagger_jax/thresholds.py).
     zero_factor: str = "off"
     threshold_rows: str = "heldout"
+    # RND's input (rnd.InputSpec, rnd.features): the std floor of its standardisation
+    # ("absolute": 1e-3 alone; "relative": also rnd_std_floor_ratio x the median std), the
+    # feature groups it sees ((start, stop, bins) triples, weighted equally; None: the
+    # whole observation) and the goal-relative position (goal_slice - achieved_slice).
+    rnd_std_floor: str = "relative"
+    rnd_std_floor_ratio: float = 0.1
+    rnd_groups: Optional[Tuple[Tuple[int, int, int], ...]] = None
+    rnd_goal_relative: bool = False
 
     @property
     def n_members(self) -> int:
