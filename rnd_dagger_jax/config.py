@@ -112,11 +112,13 @@ class HyperParams:
     rnd_lr: jax.Array = 1e-3
     method: jax.Array = -1  # index into METHODS, read only by SessionConfig.method = ANY
     hindsight_prob: jax.Array = 0.0  # GCBC: probability of a hindsight goal per BC sample
+    hg_trend_horizon: jax.Array = 0  # simulated human: frames it extrapolates the risk trend over
+    hg_lost_risk: jax.Array = float("inf")  # simulated human gives up above this risk (inf: never)
 
     @staticmethod
     def create(**kw) -> "HyperParams":
         """Build with explicit dtypes (int32 counts, float32 values): no weak types."""
-        ints = {"min_expert_time", "hg_reaction_delay", "method"}
+        ints = {"min_expert_time", "hg_reaction_delay", "method", "hg_trend_horizon"}
         base = dataclasses.asdict(HyperParams())
         unknown = set(kw) - set(base)
         if unknown:
@@ -262,9 +264,15 @@ def validate_hyperparams(hp: HyperParams, any_method: bool = False,
             raise ValueError(
                 f"HyperParams.method = {v.tolist()!r} is invalid for SessionConfig.any_methods = "
                 f"{tuple(any_methods)!r}; allowed: indices {allowed} of " + ", ".join(METHODS))
-    for name in ("min_expert_time", "hg_reaction_delay"):
+    for name in ("min_expert_time", "hg_reaction_delay", "hg_trend_horizon"):
         v = values(name)
         if v is not None and np.any(v < 0):
             raise ValueError(
                 f"HyperParams.{name} = {v.tolist()!r} is invalid; allowed: an int >= 0"
             )
+    v, thr = values("hg_lost_risk"), values("hg_risk_threshold")
+    if v is not None and (np.any(np.isnan(v)) or (thr is not None and np.any(v <= thr))):
+        raise ValueError(
+            f"HyperParams.hg_lost_risk = {v.tolist()!r} is invalid; allowed: values > "
+            f"hg_risk_threshold = {thr.tolist()!r} (inf: the human never gives up)"
+        )

@@ -25,7 +25,10 @@ from rnd_dagger_jax.config import ANY, METHODS
 class GateState:
     expert_in_control: jax.Array  # [...] bool: the expert drove the previous frame
     calm_frames: jax.Array  # [...] int32: consecutive calm frames inside the intervention
-    risky_frames: jax.Array  # [...] int32: consecutive risky frames (HG-DAgger's human)
+    risky_frames: jax.Array  # [...] int32: consecutive frames the human found alarming (HG)
+    hg_prev_risk: jax.Array  # [...] float32: the risk of the previous frame (HG's trend)
+    hg_seen: jax.Array  # [...] bool: hg_prev_risk is of this episode (false on its first frame)
+    hg_lost: jax.Array  # [...] bool: the human gave up; no takeover until risk <= threshold
 
 
 def init_gate(shape=()) -> GateState:
@@ -33,6 +36,9 @@ def init_gate(shape=()) -> GateState:
         expert_in_control=jnp.zeros(shape, bool),
         calm_frames=jnp.zeros(shape, jnp.int32),
         risky_frames=jnp.zeros(shape, jnp.int32),
+        hg_prev_risk=jnp.zeros(shape, jnp.float32),
+        hg_seen=jnp.zeros(shape, bool),
+        hg_lost=jnp.zeros(shape, bool),
     )
 
 
@@ -80,18 +86,40 @@ def ensemble_dagger_gate(gate, doubt, disc, chi, tau, w):
     return take_over_and_hold(gate, start=unsafe, calm=~unsafe, w=w)
 
 
-def hg_dagger_gate(gate, risk, risk_threshold, reaction_delay, w):
+def hg_dagger_gate(gate, risk, risk_threshold, reaction_delay, w,
+                   horizon=0, lost_risk=jnp.inf):
     """HG-DAgger with a simulated human who watches every frame.
 
-    Model: the env's privileged ``risk`` signal stands for what a human sees. The human
-    reacts once the risk has exceeded ``risk_threshold`` for more than ``reaction_delay``
-    consecutive frames (0: at once), takes control, and hands it back after ``W``
-    consecutive frames at or under the threshold.
+    Model: the env's privileged ``risk`` signal (``[...]``, > 1 = "a human would take
+    over") stands for what a human sees. The human
+
+    * is alarmed when the risk is above ``risk_threshold``, or when its trend (this frame's
+      risk minus the previous frame's, 0 on an episode's first frame) extrapolated over
+      ``horizon`` frames would cross it: ``risk + horizon x trend > threshold``. So it sees
+      a worsening trend coming before the failure (``horizon = 0``: it reacts to the level
+      only);
+    * reacts once the alarm has lasted more than ``reaction_delay`` consecutive frames
+      (0: at once), takes control, and hands it back after ``W`` consecutive calm frames
+      (no alarm);
+    * gives up once the situation is lost (``risk > lost_risk``): it hands back at once
+      and does not take over again until the risk is back at or under the threshold (or
+      the episode ends, when the rollout re-inits the gate). ``lost_risk = inf``: never.
+
+    With ``horizon = 0`` and ``lost_risk = inf`` this is the level-only human of before.
     """
-    risky = risk > risk_threshold
-    risky_frames = jnp.where(risky, gate.risky_frames + 1, 0).astype(jnp.int32)
-    gate = gate.replace(risky_frames=risky_frames)
-    return take_over_and_hold(gate, start=risky_frames > reaction_delay, calm=~risky, w=w)
+    risk = risk.astype(jnp.float32)
+    trend = jnp.where(gate.hg_seen, risk - gate.hg_prev_risk, 0.0)
+    alarm = (risk > risk_threshold) | (risk + horizon * trend > risk_threshold)
+    lost = (risk > lost_risk) | (gate.hg_lost & (risk > risk_threshold))
+    risky_frames = jnp.where(alarm & ~lost, gate.risky_frames + 1, 0).astype(jnp.int32)
+    gate = gate.replace(
+        risky_frames=risky_frames,
+        expert_in_control=gate.expert_in_control & ~lost,  # giving up ends the hold
+        hg_prev_risk=risk,
+        hg_seen=jnp.ones_like(gate.hg_seen),
+        hg_lost=lost,
+    )
+    return take_over_and_hold(gate, start=risky_frames > reaction_delay, calm=~alarm, w=w)
 
 
 def dagger_gate(gate, key, beta):
@@ -175,7 +203,8 @@ def apply_gate(method: str, gate: GateState, m: Measures, th, hp, beta, key):
     if method == "ensemble_dagger":
         return ensemble_dagger_gate(gate, m.doubt, m.discrepancy, th.chi, th.tau, w)
     if method == "hg_dagger":
-        return hg_dagger_gate(gate, m.risk, hp.hg_risk_threshold, hp.hg_reaction_delay, w)
+        return hg_dagger_gate(gate, m.risk, hp.hg_risk_threshold, hp.hg_reaction_delay, w,
+                              hp.hg_trend_horizon, hp.hg_lost_risk)
     if method == "dagger":
         return dagger_gate(gate, key, beta)
     if method == "expert":

@@ -4,9 +4,11 @@ import hypothesis.strategies as st
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 
-from rnd_dagger_jax import gates
+from rnd_dagger_jax import HyperParams, gates
+from rnd_dagger_jax.config import validate_hyperparams
 
 
 def run_gate(fn, *seqs):
@@ -56,20 +58,28 @@ def ref_lazy(ds, bh, br, W):
     return out, switches
 
 
-def ref_hg(risks, thr, delay, W):
-    in_control, w, risky_run, switches, out = False, 0, 0, 0, []
+def ref_hg(risks, thr, delay, W, horizon=0, lost_risk=np.inf):
+    """The simulated human: alarmed by the level or by the trend extrapolated over
+    ``horizon`` frames, reacts after ``delay`` alarmed frames, holds for W calm frames,
+    gives up above ``lost_risk`` until the risk is back at or under ``thr``."""
+    in_control, w, alarm_run, lost, prev, switches, out = False, 0, 0, False, None, 0, []
     for r in risks:
-        risky_run = risky_run + 1 if r > thr else 0
-        if risky_run > delay:
+        trend = np.float32(0) if prev is None else r - prev
+        alarm = r > thr or r + horizon * trend > thr
+        lost = r > lost_risk or (lost and r > thr)
+        alarm_run = alarm_run + 1 if alarm and not lost else 0
+        if lost:
+            expert, w = False, 0
+        elif alarm_run > delay:
             expert, w = True, 0
-        elif in_control and r > thr:
+        elif in_control and alarm:
             expert, w = True, 0
         elif in_control and w < W:
             expert, w = True, w + 1
         else:
             expert, w = False, 0
         switches += expert and not in_control
-        in_control = expert
+        in_control, prev = expert, r
         out.append(expert)
     return out, switches
 
@@ -109,6 +119,98 @@ def test_ensemble_gate_matches_reference(data, chi, tau, W):
 def test_hg_gate_matches_reference(rs, thr, delay, W):
     got = run_gate(lambda g, r: gates.hg_dagger_gate(g, r, jnp.float32(thr), jnp.int32(delay), jnp.int32(W)), rs)
     assert got == ref_hg(np.float32(rs), np.float32(thr), delay, W)
+
+
+@settings(max_examples=60, deadline=None)
+@given(rs=seqs, thr=st.floats(0.25, 2.0, width=32), delay=st.integers(0, 5), W=Ws,
+       horizon=st.integers(0, 6), lost_gap=st.one_of(st.just(np.inf), st.floats(0.125, 1.5, width=32)))
+def test_anticipating_hg_gate_matches_reference(rs, thr, delay, W, horizon, lost_gap):
+    lost = np.float32(np.float32(thr) + np.float32(lost_gap))
+    padded = np.zeros(80, np.float32)  # one compile: the gate is causal, the padding comes after
+    padded[:len(rs)] = rs
+    expert = _hg_scan(padded, np.float32(thr), np.int32(delay), np.int32(W), np.int32(horizon), lost)
+    assert np.asarray(expert)[:len(rs)].tolist() == ref_hg(np.float32(rs), np.float32(thr), delay, W, horizon, lost)[0]
+
+
+@jax.jit
+def _hg_scan(risks, thr, delay, W, horizon, lost):
+    return jax.lax.scan(lambda g, r: gates.hg_dagger_gate(g, r, thr, delay, W, horizon, lost),
+                        gates.init_gate(()), risks)[1]
+
+
+def hg(risks, delay=0, W=0, horizon=3, lost=np.inf):
+    expert, _ = run_gate(lambda g, r: gates.hg_dagger_gate(
+        g, r, jnp.float32(1.0), jnp.int32(delay), jnp.int32(W), jnp.int32(horizon), jnp.float32(lost)), risks)
+    return expert
+
+
+def test_hg_human_anticipates_a_rising_risk():
+    rising = [0.2, 0.4, 0.6, 0.8, 0.95, 1.1]  # crosses 1 at frame 5
+    # frame 2: 0.6 + 3 x 0.2 = 1.2 > 1, three frames before the risk crosses the threshold
+    assert hg(rising) == [False, False, True, True, True, True]
+    assert hg(rising, horizon=0) == [False] * 5 + [True]  # the level-only human
+    assert hg(rising, delay=2) == [False] * 4 + [True] * 2  # frames 2, 3, 4 alarmed: acts on the 3rd
+
+
+def test_hg_human_ignores_a_flat_or_falling_risk_below_the_threshold():
+    assert not any(hg([0.95] * 20, horizon=10))
+    assert not any(hg([0.99, 0.9, 0.8, 0.7, 0.6], horizon=10))
+
+
+def test_hg_human_gives_up_once_lost_until_the_risk_is_back_under_the_threshold():
+    risks = [1.5, 2.0, 3.5, 2.0, 1.5, 1.2, 0.5, 0.5, 1.5]
+    # in control at 1.5 and 2.0; lost at 3.5 (> 3): hands back and keeps out while the
+    # risk stays above 1; back at 0.5 it may act again, and does at the next 1.5
+    assert hg(risks, W=5, horizon=0, lost=3.0) == [True, True, False, False, False, False, False, False, True]
+    # the same without a lost level: the expert holds on, then W = 5 calm frames
+    assert hg(risks, W=5, horizon=0) == [True] * 9
+
+
+def test_hg_human_hands_back_after_w_calm_frames():
+    risks = [1.5, 0.2, 0.2, 0.2, 0.2, 0.2]
+    assert hg(risks, W=3, horizon=2) == [True, True, True, True, False, False]
+    assert hg(risks, W=0, horizon=2) == [True, False, False, False, False, False]
+
+
+def test_hg_gate_state_resets_with_the_episode():
+    """On an episode's first frame (a fresh gate) there is no trend yet: a risk of 0.9
+    after a previous episode's 0.0 is not a rise."""
+    g, e = gates.hg_dagger_gate(gates.init_gate(()), jnp.float32(0.9), 1.0, 0, 0, 5, jnp.inf)
+    assert not bool(e) and bool(g.hg_seen)
+    _, e = gates.hg_dagger_gate(g, jnp.float32(0.95), 1.0, 0, 0, 5, jnp.inf)
+    assert bool(e)  # 0.95 + 5 x 0.05 = 1.2
+
+
+def test_hg_gate_through_apply_gate_vmaps_over_the_human():
+    """The human's parameters are HyperParams leaves: a vmapped grid of horizons."""
+    hps = jax.vmap(lambda h: HyperParams.create(method="hg_dagger", hg_reaction_delay=0).replace(hg_trend_horizon=h))(
+        jnp.array([0, 3], jnp.int32))
+    m = gates.Measures(*(jnp.zeros((2,)),) * 3, risk=jnp.zeros((2,)))
+
+    def run(hp):
+        g = gates.init_gate((2,))
+        out = []
+        for r in (0.2, 0.6):
+            g, e = gates.apply_gate("hg_dagger", g, m.replace(risk=jnp.full((2,), r)), None, hp, 0.0, None)
+            out.append(e)
+        return jnp.stack(out)
+
+    assert np.asarray(jax.vmap(run)(hps)).tolist() == [[[False] * 2, [False] * 2], [[False] * 2, [True] * 2]]
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(hg_trend_horizon=-1), "HyperParams.hg_trend_horizon = -1 is invalid; allowed: an int >= 0"),
+    (dict(hg_lost_risk=1.0), "HyperParams.hg_lost_risk = 1.0 is invalid; allowed: values > "
+                             "hg_risk_threshold = 1.0 (inf: the human never gives up)"),
+    (dict(hg_lost_risk=float("nan")), "HyperParams.hg_lost_risk = nan is invalid; allowed: values > "
+                                      "hg_risk_threshold = 1.0 (inf: the human never gives up)"),
+])
+def test_hg_human_validation(kw, msg):
+    with pytest.raises(ValueError) as e:
+        validate_hyperparams(HyperParams.create(**kw))
+    assert str(e.value) == msg
+    validate_hyperparams(HyperParams.create(hg_trend_horizon=4, hg_lost_risk=2.5))
+    validate_hyperparams(HyperParams.create(hg_lost_risk=float("inf")))
 
 
 @settings(max_examples=40, deadline=None)
