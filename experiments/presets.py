@@ -6,7 +6,8 @@ Table 4 (the paper's best values per env) gives each method's defaults. The pape
 Table 1 baselines run without a minimal expert time (Table 3 adds it as an ablation), so
 W = 0 for Lazy and Ensemble-DAgger, and RND-DAgger's W is its own Table 4 value.
 HG-DAgger's simulated human (our model, see ``rnd_dagger_jax.gates.hg_dagger_gate``) reacts
-after 3 frames of risk (0.3 s at 10 Hz) and hands back after 10 calm frames.
+after 3 alarmed frames (0.3 s at 10 Hz), hands back after 10 calm frames, and per env
+(``HG_HUMAN``) anticipates the risk trend and gives up once the situation is lost.
 
 Table 4 gives HalfCheetah a factor of 0 for Lazy-DAgger's beta_H and Ensemble-DAgger's chi.
 We keep the paper's rule as written (threshold = factor x mean measure over D), so both
@@ -94,6 +95,15 @@ def _render(module: str, env_factory=None):
 
 
 HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
+# The human per env, measured with ``python -m experiments.hg_human_probe`` (BENCHMARKS.md,
+# "HG-DAgger's simulated human"): the horizon it extrapolates the risk trend over, and the
+# risk above which it gives up (inf: the expert recovers from anything it sees there, or
+# the episode ends first).
+HG_HUMAN = {
+    "racecar": {"hg_trend_horizon": 4, "hg_lost_risk": float("inf")},
+    "maze": {"hg_trend_horizon": 0, "hg_lost_risk": float("inf")},
+    "halfcheetah": {"hg_trend_horizon": 4, "hg_lost_risk": 2.0},
+}
 
 
 # BC and the RND predictor: a long first fit on D0, then each iteration continues from the
@@ -183,6 +193,9 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         },
     ),
 }
+
+for _env, _human in HG_HUMAN.items():
+    ENV_SPECS[_env].table4["hg_dagger"].update(_human)
 
 STATIC_KEYS = {"ensemble_size", "rnd_hidden", "rnd_layers", "history_length"}
 
