@@ -66,7 +66,7 @@ def profile(args) -> int:
     def collect(hp_m, s):  # the collection of ``iterate``, alone
         beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
         quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        return ro.collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
+        return ro.collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3].steps
 
     def evaluate(hp_m, s):
         return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
