@@ -107,6 +107,8 @@ def _rounds(result: dict, field: str) -> np.ndarray:
 
 def short_rounds(result: dict) -> int:
     """(round, seed) pairs whose collection stopped short of its quota T."""
+    if result["method"] not in COLLECTING:
+        return 0
     labels = _rounds(result, "labels_added")
     quota = result["config"].get("samples_per_iteration")
     return int(np.sum(labels < quota)) if labels.size and quota else 0
@@ -155,24 +157,32 @@ def _at_size(result: dict, field: str, size: float) -> np.ndarray:
 
 def equal_size_markdown(results, envs, methods) -> list:
     """The collecting methods at the same dataset size, per env: the largest size every one
-    of them reached (in every seed), each curve read there (linear between rounds)."""
+    of them reached (in every seed), each curve read there (linear between rounds). A method
+    that did not add one round's quota T in some seed does not set that size (it would pin
+    every method to D0); it is listed with the size it reached."""
     lines = ["", "## At equal dataset size", "",
              "Per env, the largest dataset size that every collecting method reached in every seed "
              "(the final size when every quota was filled); each seed's curve is read there "
-             "(linearly between rounds). Mean ± std over seeds.", ""]
+             "(linearly between rounds). Mean ± std over seeds. A method that added less than one "
+             "round's T in some seed does not set the size, and is named below its table.", ""]
     any_row = False
     for env in envs:
         got = [m for m in methods if m in COLLECTING and (env, m) in results]
         if not got:
             continue
-        size = min(float(np.min(last(results[(env, m)], "dataset_size"))) for m in got)
+        final = {m: float(np.min(last(results[(env, m)], "dataset_size"))) for m in got}
+        start = {m: float(np.max(results[(env, m)]["iterations"][0]["dataset_size"])) for m in got}
+        quota = {m: results[(env, m)]["config"].get("samples_per_iteration") or 0 for m in got}
+        setting = [m for m in got if final[m] >= start[m] + quota[m]] or got
+        size = min(final[m] for m in setting)
         lines += [f"**{env}** at dataset size {size:.0f}:", "",
                   "| method | task performance | context switches | total expert time |", "|---|---|---:|---:|"]
         for m in got:
             r = results[(env, m)]
             perf, cs, tet = (_at_size(r, f, size) for f in ("task_performance", "context_switches", "total_expert_time"))
             sw = "-" if m == "dagger" else f"{cs.mean():.0f} ± {cs.std():.0f}"
-            lines.append(f"| {presets.METHOD_NAMES[m]} | {fmt(perf.mean(), 'task_performance', env)} ± "
+            reached = "" if final[m] >= size else f" (reached only {final[m]:.0f}: its last value)"
+            lines.append(f"| {presets.METHOD_NAMES[m]}{reached} | {fmt(perf.mean(), 'task_performance', env)} ± "
                          f"{fmt(perf.std(), 'task_performance', env)} | {sw} | {tet.mean():.0f} ± {tet.std():.0f} |")
         lines.append("")
         any_row = True
