@@ -4,6 +4,9 @@ simulated human").
     python -m experiments.hg_human_probe --env halfcheetah --preset quick --seeds 4 \\
         --humans old=3:0:inf,new=3:4:2.0
 
+Seeds 1000, 1001, ... by default (``--seed``): what it calibrates is not chosen on the
+seeds the benchmark reports.
+
 ``--humans``: ``name=delay:horizon:lost`` (``hg_reaction_delay``, ``hg_trend_horizon``,
 ``hg_lost_risk``; threshold and W from the preset). One compiled program (method "any":
 a BC lane and one HG-DAgger lane per human, the seeds vmapped) runs the preset's session
@@ -26,13 +29,14 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import presets
+from experiments import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
 HORIZONS = (0, 2, 4, 8, 12)
@@ -122,12 +126,22 @@ def main(argv=None):
     p.add_argument("--env", default="halfcheetah")
     p.add_argument("--preset", default="quick")
     p.add_argument("--seeds", type=int, default=4)
+    p.add_argument("--seed", type=int, default=1000,
+                   help="first seed (default 1000: it calibrates the human, so not the benchmark's seeds)")
     p.add_argument("--humans", default="old=3:0:inf,new=3:4:2.0")
     p.add_argument("--frames", type=int, default=400, help="frames of the round-0 traces")
     p.add_argument("--lead", type=int, default=20)
     p.add_argument("--rounds", type=int, default=None, help="rounds to run (default: the preset's K)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    try:
+        cli.check_choice("--env", args.env, presets.ENVS)
+        cli.check_choice("--preset", args.preset, presets.PRESETS)
+        cli.check_positive("--seeds", args.seeds)
+        cli.check_seed(args.seed)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return cli.EXIT_BAD_INPUT
     import os
     jax.config.update("jax_compilation_cache_dir", os.environ.get(
         "RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla")))
@@ -142,7 +156,7 @@ def main(argv=None):
     cfg = SessionConfig(method="any", any_methods=("bc", "hg_dagger"), **static)
     env, expert = presets.ENV_SPECS[args.env].build()
     session = make_session(env, expert, cfg)
-    keys = seed_keys(0, args.seeds)
+    keys = seed_keys(0, args.seeds, first=args.seed)
     # lanes (the outer axis: hp and state) x seeds (the inner one: keys and state)
     lanes = lambda f, outer: jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, outer))
     init = jax.jit(lanes(session.init, None))
@@ -156,7 +170,8 @@ def main(argv=None):
     flat = lambda x, lane: np.asarray(x[lane]).transpose(1, 0, 2).reshape(x.shape[2], -1)  # [T, S*B]
     risk0, done0 = flat(frames.measures.risk, 0), flat(frames.done, 0)
     first_human = next(iter(humans.values()))
-    report = {"env": args.env, "preset": args.preset, "seeds": args.seeds, "humans": humans,
+    report = {"env": args.env, "preset": args.preset, "seeds": args.seeds,
+              "seed_numbers": list(range(args.seed, args.seed + args.seeds)), "humans": humans,
               "jax": jax.__version__, "device": str(jax.devices()[0]),
               "learner_alone": onsets_and_alarms(risk0, done0, thr, first_human["hg_reaction_delay"], args.lead),
               "learner_risk_share_above_thr": float((risk0 > thr).mean()),
@@ -193,7 +208,8 @@ def main(argv=None):
     print(text)
     if args.out:
         pathlib.Path(args.out).write_text(text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -43,11 +43,6 @@ def normalize(stats: ObsStats, x: jax.Array) -> jax.Array:
     return jnp.clip((x - stats.mean) / stats.std, -CLIP, CLIP)
 
 
-def tile(stats: ObsStats, times: int) -> ObsStats:
-    """Statistics for ``times`` stacked observations (the RND history window)."""
-    return ObsStats(jnp.tile(stats.mean, times), jnp.tile(stats.std, times))
-
-
 def floored(stats: ObsStats, rule: str = "relative", ratio: float = 0.1) -> ObsStats:
     """``stats`` with each std floored by ``rule``: ``"absolute"``, the ``STD_FLOOR`` of
     ``compute_stats`` alone (unchanged); ``"relative"``, at ``ratio`` x the median std over

@@ -147,15 +147,18 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
 
     zero_off = cfg.zero_factor == "off"
 
+    heldout = cfg.threshold_rows == "heldout"
+
     def calibration_rows(buf):
-        """The rows whose measures set the thresholds, and those the fits train on."""
-        if cfg.threshold_rows == "heldout":
-            held = buffer_lib.heldout(buf)
-            return held, buffer_lib.training_rows(buf, held)
-        return buffer_lib.valid(buf), None
+        """The rows whose measures set the thresholds (SessionConfig.threshold_rows)."""
+        return buffer_lib.heldout(buf) if heldout else buffer_lib.valid(buf)
+
+    def fit_rows(buf):
+        """The rows the policy and the RND predictor train on (None: every valid row)."""
+        return buffer_lib.training_rows(buf, buffer_lib.heldout(buf)) if heldout else None
 
     def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
-        valid, _ = calibration_rows(buf)
+        valid = calibration_rows(buf)
         means = bc.member_means(policy_net, space, policy_params, normalize.normalize(stats, buf.obs))
         disc = spaces.discrepancy(buf.action, ro.policy_mean(means, method, hp))
         doubt = spaces.doubt(means)
@@ -180,7 +183,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         relabel = None
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
-        _, rows = calibration_rows(s.buffer)
+        rows = fit_rows(s.buffer)
         policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
                                    bc_updates, cfg.bc_batch_size, relabel, rows)
         rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)

@@ -41,7 +41,7 @@ def test_features_raw_is_the_standardised_window():
     st = normalize.ObsStats(jnp.array([1.0, 2.0, 3.0]), jnp.array([2.0, 0.5, 1.0]))
     x = jax.random.normal(jax.random.key(0), (7, 3 * 3))  # 7 windows of 3 frames
     out = rnd.features(rnd.InputSpec(floor="absolute"), st, x)
-    expect = normalize.normalize(normalize.tile(st, 3), x)  # the old rule
+    expect = normalize.normalize(normalize.ObsStats(jnp.tile(st.mean, 3), jnp.tile(st.std, 3)), x)  # the old rule
     np.testing.assert_allclose(out, expect, rtol=1e-6)
     assert rnd.input_width(rnd.InputSpec(), 3, 3) == 9
 
