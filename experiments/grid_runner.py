@@ -1,0 +1,405 @@
+"""The grid search's machinery: programs per static combination, chunks, resume, selection.
+
+For one (env, method) the grid's points (``grids.axes_of``, expanded by
+``rnd_dagger_jax.grid``) are grouped by their static values. Each group is a
+``Combination``: one session, one compiled program ``points x seeds`` of whole sessions
+(``grid.points_run``), traced once and reused for every chunk of the group's points (the last
+chunk padded with copies of its last point, which never reach the outputs). A chunk holds as
+many points as fit ``--max-lanes`` lanes and a quarter of the device's memory; on several
+devices the points axis is split over them (``rnd_dagger_jax.sharding``). All combinations
+compile in a thread pool while earlier ones run (tracing one at a time, as the benchmark
+does, so that persistent-cache keys stay stable).
+
+Every finished chunk is written at once (``OUT/<env>/<method>/chunks/``): a killed grid,
+rerun with ``--resume``, runs only the chunks it lacks and writes the same ``grid.json``
+(its ``timing`` fields aside). Points that would turn every trigger of their method off
+(a factor of 0 under ``zero_factor = "off"``) are not run and are listed under ``skipped``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import os
+import pathlib
+import time
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from experiments import grids, presets
+
+CURVE_FIELDS = ("task_performance", "dataset_size", "context_switches", "expert_frames",
+                "total_expert_time", "labels_added", "alarm_frames", "nonfinite_measures",
+                "nonfinite_returns")
+# a hook the tests use to interrupt a run after a chunk (None: never)
+after_chunk: Optional[Callable[[str], None]] = None
+
+
+def write_json(path: pathlib.Path, obj) -> None:
+    """Write atomically: a run killed mid-write leaves the old file or none."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".part")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def _plain(v):
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def run_descriptor(args) -> dict:
+    import jax
+    return {"envs": args.envs, "methods": args.methods, "grid": args.grid, "preset": args.preset,
+            "seeds": args.seeds, "first_seed": args.seed, "zero_factors": args.zero_factors,
+            "threshold_rows": args.threshold_rows, "jax_version": jax.__version__}
+
+
+class MethodGrid:
+    """The grid of one (env, method): its points, skipped points and combinations."""
+
+    def __init__(self, env: str, method: str, args):
+        from rnd_dagger_jax import grid
+        from rnd_dagger_jax.config import validate_triggers
+        self.env, self.method, self.args = env, method, args
+        self.folder = args.out / env / method
+        self.axes = grids.axes_of(args.grid, method)
+        self.base_static, self.base_dynamic = presets.method_settings(env, method, args.preset, args.overrides)
+        self.points, self.skipped = [], []
+        for p in grid.expand(self.axes):
+            try:
+                hp = grid.stack([p], self.base_dynamic)
+                validate_triggers(hp, method, args.zero_factors)
+                self.points.append(p)
+            except ValueError as e:
+                self.skipped.append({"values": p, "reason": str(e)})
+        groups = grid.by_static(self.points)
+        self.combinations = [Combination(self, i, dict(static), ids) for i, (static, ids) in enumerate(groups.items())]
+
+    def done(self) -> bool:
+        return all(c.done() for c in self.combinations)
+
+    def assemble(self, devices: str) -> dict:
+        """``grid.json``: every point's values, per-seed final metrics and curves; the
+        combinations with their traces and times; the choice."""
+        import jax
+        from experiments.benchmark import versions
+        from rnd_dagger_jax import grid
+        curves = {}
+        for c in self.combinations:
+            for j in range(len(c.chunks)):
+                chunk = json.loads(c.chunk_path(j).read_text())
+                for i, pid in enumerate(chunk["points"]):
+                    curves[pid] = {f: chunk["curves"][f][i] for f in CURVE_FIELDS}
+        T = self.base_static["samples_per_iteration"]
+        points = []
+        for pid, values in enumerate(self.points):
+            cv = curves[pid]
+            labels = np.asarray(cv["labels_added"])[1:]  # [K, S]: round 0 is D0
+            points.append({"id": pid, "values": values,
+                           "final": {f: cv[f][-1] for f in ("task_performance", "context_switches",
+                                                            "total_expert_time", "dataset_size")},
+                           "short_rounds": int(np.sum(labels < T)), "curves": cv})
+        perf = np.asarray([p["final"]["task_performance"] for p in points])
+        time_ = np.asarray([p["final"]["total_expert_time"] for p in points])
+        full = np.asarray([p["short_rounds"] == 0 for p in points])
+        ch = grid.select(perf, time_, full)
+        chosen = points[ch.index]
+        mean, std = perf.mean(axis=1), perf.std(axis=1)
+        choice = {"point": ch.index, "values": chosen["values"], "tied": list(ch.tied),
+                  "eligible": ch.eligible, "quotas_filled": ch.quotas_filled,
+                  "task_performance": [float(mean[ch.index]), float(std[ch.index])],
+                  "context_switches": float(np.mean(chosen["final"]["context_switches"])),
+                  "total_expert_time": float(np.mean(chosen["final"]["total_expert_time"])),
+                  "table4": {k: _plain(v) for k, v in {**self.base_static, **self.base_dynamic}.items()
+                             if k in self.axes},
+                  "rule": "best mean final task performance among points with finite values and "
+                          "full quotas (all points when none has them); ties within one standard "
+                          "error of the best broken by the lower mean total expert time"}
+        return {"env": self.env, "method": self.method, "grid": self.args.grid, "preset": self.args.preset,
+                "axes": self.axes, "seed_numbers": seed_numbers(self.args),
+                "zero_factors": self.args.zero_factors, "threshold_rows": self.args.threshold_rows,
+                "samples_per_iteration": T, "n_points": len(points), "points": points,
+                "skipped": self.skipped, "choice": choice,
+                "combinations": [c.record() for c in self.combinations],
+                "jax_version": jax.__version__, "versions": versions(), "device": devices}
+
+
+def seed_numbers(args) -> list:
+    return list(range(args.seed, args.seed + args.seeds))
+
+
+class Combination:
+    """One static combination of one method's grid: a session and its compiled program."""
+
+    def __init__(self, mg: MethodGrid, index: int, static: dict, point_ids: List[int]):
+        self.mg, self.index, self.static, self.point_ids = mg, index, static, point_ids
+        self.name = f"{mg.env}/{mg.method}/{index:03d}"
+        self.traces = 0
+        self.compile_s = None
+        self.chunk_points = None
+        self.chunks: List[List[int]] = []
+
+    def chunk_path(self, j: int) -> pathlib.Path:
+        return self.mg.folder / "chunks" / f"{self.index:03d}-{j:03d}.json"
+
+    def meta_path(self) -> pathlib.Path:
+        return self.mg.folder / "chunks" / f"{self.index:03d}.json"
+
+    def plan(self, max_lanes: int, n_devices: int) -> None:
+        """Split the points into chunks (from the meta file when resuming: the same split)."""
+        if self.meta_path().exists():
+            meta = json.loads(self.meta_path().read_text())
+            self.chunk_points, self.chunks = meta["chunk_points"], meta["chunks"]
+            self.compile_s, self.traces = meta.get("compile_s"), meta.get("traces", 0)
+            return
+        self.build()
+        per_lane = self.lane_bytes()
+        seeds = self.mg.args.seeds
+        fit = max(1, int(0.25 * device_memory() // max(1, 3 * per_lane)))  # state, copies, temporaries
+        lanes = min(max_lanes, fit) * n_devices
+        cp = max(1, lanes // seeds)
+        cp = min(cp, len(self.point_ids))
+        cp = -(-cp // n_devices) * n_devices  # every device gets as many points
+        self.chunk_points = cp
+        self.chunks = [self.point_ids[i:i + cp] for i in range(0, len(self.point_ids), cp)]
+        self.write_meta()
+
+    def write_meta(self) -> None:
+        write_json(self.meta_path(), {"static": self.static, "points": self.point_ids,
+                                      "chunk_points": self.chunk_points, "chunks": self.chunks,
+                                      "compile_s": self.compile_s, "traces": self.traces})
+
+    def done(self) -> bool:
+        return bool(self.chunks) and all(self.chunk_path(j).exists() for j in range(len(self.chunks)))
+
+    def build(self) -> None:
+        if getattr(self, "session", None) is not None:
+            return
+        from rnd_dagger_jax import SessionConfig, grid, make_session
+        mg = self.mg
+        static = {**mg.base_static, **self.static}
+        if mg.method != "ensemble_dagger":
+            static["ensemble_size"] = 1
+        self.cfg = SessionConfig(method=mg.method, **static)
+        env, expert = presets.ENV_SPECS[mg.env].build()
+        self.session = make_session(env, expert, self.cfg,
+                                    grid.stack([mg.points[i] for i in self.point_ids], mg.base_dynamic))
+
+    def lane_bytes(self) -> int:
+        import jax
+        from rnd_dagger_jax import grid, seed_keys
+        hp = jax.tree.map(lambda x: x[0], grid.stack([self.mg.points[self.point_ids[0]]], self.mg.base_dynamic))
+        out = jax.eval_shape(self.session.run, hp, seed_keys(0, 1)[0])
+        return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(out)
+                   if hasattr(x, "dtype") and not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key))
+
+    def chunk_hp(self, j: int):
+        from rnd_dagger_jax import grid
+        ids = self.chunks[j] + [self.chunks[j][-1]] * (self.chunk_points - len(self.chunks[j]))
+        return grid.stack([self.mg.points[i] for i in ids], self.mg.base_dynamic)
+
+    def compile(self, mesh, options, lock) -> "Combination":
+        import jax
+        from rnd_dagger_jax import grid, seed_keys, sharding
+        self.build()
+        t0 = time.perf_counter()
+
+        def counted(hp, key):
+            self.traces += 1  # runs once per trace, never per call
+            return self.session.run(hp, key)
+
+        batched = grid.points_run(counted)
+        self.keys = seed_keys(0, self.mg.args.seeds, first=self.mg.args.seed)
+        hp0 = self.chunk_hp(0)
+        if mesh is None:
+            fn = jax.jit(batched)
+        else:
+            fn = sharding.shard_batched(batched, mesh, (0, None), 0)
+            hp0, self.keys = sharding.shard_axis(hp0, mesh), sharding.replicate(self.keys, mesh)
+        self.mesh = mesh
+        with lock:
+            traced = fn.trace(hp0, self.keys)
+        self.exe = traced.lower().compile(options)
+        self.compile_s = time.perf_counter() - t0
+        self.write_meta()
+        return self
+
+    def run(self) -> None:
+        import jax
+        from rnd_dagger_jax import sharding
+        for j in range(len(self.chunks)):
+            if self.chunk_path(j).exists():
+                continue
+            hp = self.chunk_hp(j)
+            if self.mesh is not None:
+                hp = sharding.shard_axis(hp, self.mesh)
+            t0 = time.perf_counter()
+            _, m = self.exe(hp, self.keys)
+            m = jax.tree.map(np.asarray, sharding.fetch(m) if self.mesh is not None else m)
+            run_s = time.perf_counter() - t0
+            n = len(self.chunks[j])
+            curves = {}
+            for f in CURVE_FIELDS:
+                v = np.asarray(getattr(m, f))[:n]  # [points, seeds, K+1]
+                v = np.moveaxis(v, 2, 1)  # [points, K+1, seeds]
+                curves[f] = v.astype(float).tolist() if f == "task_performance" else v.astype(int).tolist()
+            write_json(self.chunk_path(j), {"points": self.chunks[j], "curves": curves, "run_s": run_s})
+            if after_chunk is not None:
+                after_chunk(self.name)
+
+    def record(self) -> dict:
+        run_s = sum(json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks)))
+        return {"index": self.index, "static": self.static, "points": len(self.point_ids),
+                "chunk_points": self.chunk_points, "chunks": len(self.chunks),
+                "timing": {"traces": self.traces, "compile_s": self.compile_s, "run_s": run_s}}
+
+
+def device_memory() -> int:
+    """Bytes of the first device's memory (the host's RAM on a CPU)."""
+    import jax
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:  # noqa: BLE001 - a backend without memory stats
+        stats = {}
+    if stats.get("bytes_limit"):
+        return int(stats["bytes_limit"])
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[MethodGrid], None]) -> None:
+    """Plan, compile (in ``args.compile_workers`` threads) and run every combination that
+    lacks a chunk, earliest first among those compiled; ``on_done`` for each method's grid
+    once all its chunks exist."""
+    import jax
+    from rnd_dagger_jax import sharding
+    n_dev = args.devices or 1
+    mesh = sharding.make_mesh(n_dev) if n_dev > 1 else None
+    for mg in grids_:
+        for c in mg.combinations:
+            c.plan(args.max_lanes, n_dev)
+    todo = [c for mg in grids_ for c in mg.combinations if not c.done()]
+    for mg in grids_:
+        if mg.done():
+            on_done(mg)
+    if not todo:
+        return
+    workers = args.compile_workers or (1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1))
+    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(c.compile, mesh, options, lock): c for c in todo}
+        pending = set(futures)
+        try:
+            while pending:
+                ready, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
+                fut = min(ready, key=lambda f: todo.index(futures[f]))
+                pending.remove(fut)
+                c = fut.result()
+                c.run()
+                if c.mg.done():
+                    on_done(c.mg)
+        finally:
+            for f in pending:
+                f.cancel()
+
+
+def table_markdown(results: List[dict]) -> str:
+    """The chosen point per env and method beside Table 4's pick."""
+    if not results:
+        return "# Grid search\n\n(no finished grid)\n"
+    r0 = results[0]
+    seeds = r0["seed_numbers"]
+    lines = [f"# Grid search ({r0['grid']} grid, {r0['preset']} preset, selection seeds "
+             f"{seeds[0]}-{seeds[-1]}, zero factors {r0['zero_factors']}, threshold rows {r0['threshold_rows']})",
+             "", "Chosen by the best mean final task performance; ties within one standard error "
+             "broken by the lower total expert time; points with a short round only when no "
+             "point filled every quota.", "",
+             "| env | method | points (skipped) | chosen | Table 4 | task performance | switches | "
+             "total expert time | tied | full quotas |", "|---|---|---:|---|---|---:|---:|---:|---:|---|"]
+    for r in results:
+        c = r["choice"]
+        fmt = lambda d: ", ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in d.items())
+        lines.append(f"| {r['env']} | {presets.METHOD_NAMES[r['method']]} | {r['n_points']} ({len(r['skipped'])}) | "
+                     f"{fmt(c['values'])} | {fmt(c['table4'])} | {c['task_performance'][0]:.3f} ± "
+                     f"{c['task_performance'][1]:.3f} | {c['context_switches']:.0f} | "
+                     f"{c['total_expert_time']:.0f} | {len(c['tied'])} | {'yes' if c['quotas_filled'] else 'no'} |")
+    lines += ["", "| env | method | combinations | traces | compile s | run s | sessions | sessions/s |",
+              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        t = [c["timing"] for c in r["combinations"]]
+        run_s = sum(x["run_s"] for x in t)
+        sessions = r["n_points"] * len(r["seed_numbers"])
+        comp = sum(x["compile_s"] or 0.0 for x in t)
+        lines.append(f"| {r['env']} | {presets.METHOD_NAMES[r['method']]} | {len(t)} | "
+                     f"{sum(x['traces'] for x in t)} | {comp:.0f} | {run_s:.0f} | {sessions} | "
+                     f"{sessions / max(run_s, 1e-9):.2f} |")
+    lines += ["", f"Device: {r0['device']}; jax {r0['jax_version']}.", ""]
+    return "\n".join(lines)
+
+
+def heat_maps(result: dict, folder: pathlib.Path) -> List[pathlib.Path]:
+    """Task performance and context switches over the method's two main axes: each cell is
+    the best point (mean final performance) over the other axes; the chosen point is boxed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    axes = grids.MAIN_AXES[result["method"]]
+    xs = result["axes"][axes[0]]
+    ys = result["axes"][axes[1]] if len(axes) > 1 else [None]
+    perf = np.full((len(ys), len(xs)), np.nan)
+    sw = np.full_like(perf, np.nan)
+    for p in result["points"]:
+        i = ys.index(p["values"][axes[1]]) if len(axes) > 1 else 0
+        j = xs.index(p["values"][axes[0]])
+        mu = float(np.mean(p["final"]["task_performance"]))
+        if np.isnan(perf[i, j]) or mu > perf[i, j]:
+            perf[i, j], sw[i, j] = mu, float(np.mean(p["final"]["context_switches"]))
+    cv = result["choice"]["values"]
+    ci = ys.index(cv[axes[1]]) if len(axes) > 1 else 0
+    cj = xs.index(cv[axes[0]])
+    out = []
+    for name, data in (("task_performance", perf), ("context_switches", sw)):
+        fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(xs), 1.2 + 0.6 * len(ys)))
+        im = ax.imshow(data, origin="lower", aspect="auto", cmap="viridis" if name == "task_performance" else "magma_r")
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                if np.isfinite(data[i, j]):
+                    ax.text(j, i, f"{data[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+        ax.add_patch(plt.Rectangle((cj - 0.5, ci - 0.5), 1, 1, fill=False, ec="red", lw=2))
+        ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+        ax.set_xlabel(axes[0])
+        if len(axes) > 1:
+            ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+            ax.set_ylabel(axes[1])
+        else:
+            ax.set_yticks([])
+        ax.set_title(f"{result['env']} {presets.METHOD_NAMES[result['method']]}: {name.replace('_', ' ')}\n"
+                     "(best over the other axes; red: chosen)", fontsize=8)
+        fig.colorbar(im, ax=ax)
+        path = folder / f"heat_{name}.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        out.append(path)
+    return out
+
+
+def update_choices(path: pathlib.Path, result: dict, out: pathlib.Path) -> None:
+    """Record the grid's choice for (env, preset, method) in the choices file the benchmark
+    reads (other entries are kept)."""
+    choices = json.loads(path.read_text()) if path.exists() else {}
+    c = result["choice"]
+    choices.setdefault(result["env"], {}).setdefault(result["preset"], {})[result["method"]] = {
+        "values": c["values"], "grid": result["grid"], "source": str(out),
+        "selection_seeds": result["seed_numbers"], "zero_factors": result["zero_factors"],
+        "threshold_rows": result["threshold_rows"], "task_performance": c["task_performance"],
+        "quotas_filled": c["quotas_filled"], "device": result["device"], "jax_version": result["jax_version"]}
+    write_json(path, choices)
+
+
+def strip_timing(grid_json: dict) -> dict:
+    """``grid.json`` without what depends on the run's timing (for resume comparisons)."""
+    g = dict(grid_json)
+    g["combinations"] = [{k: v for k, v in c.items() if k != "timing"} for c in g["combinations"]]
+    g.pop("device", None)
+    return g
+
