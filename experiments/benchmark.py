@@ -4,7 +4,7 @@
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds 8] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
-        [--devices N] [--compile-workers N] [--programs auto|split|per-env]
+        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
@@ -12,7 +12,12 @@ The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. E
 ``--resume`` continues an interrupted run and gives the same final metrics. ``--seed N``
 runs seeds N, ..., N + seeds - 1 (tuning uses seeds the benchmark does not report, 1000+).
 ``--zero-factors`` and ``--threshold-rows`` choose the threshold rule's readings
-(``rnd_dagger_jax/thresholds.py``). ``--devices``
+(``rnd_dagger_jax/thresholds.py``). ``--defaults grid`` (the default) takes each method's
+hyperparameters from the grid search's choices (``--choices``, written by
+``experiments.grid_search``) where it chose for this env and preset under the same threshold
+readings, and Table 4's elsewhere; each result's config names every value's source
+(``not_table4``), and a run whose seeds overlap the seeds a choice was made on is refused.
+``--defaults table4`` keeps Table 4's values. ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
 ``split`` (CPU default) or ``per-env`` (accelerator default).
@@ -57,6 +62,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="a threshold factor of 0: off (its criterion is off; default) or literal (threshold 0)")
     p.add_argument("--threshold-rows", default="heldout",
                    help="thresholds from the mean over D's held-out slice (default) or its training rows (train)")
+    p.add_argument("--defaults", default="grid",
+                   help="grid (the grid search's choices where it made one; default) or table4")
+    p.add_argument("--choices", default=str(pathlib.Path(__file__).parent / "grid_choices.json"),
+                   help="the grid search's choices file (default experiments/grid_choices.json)")
     p.add_argument("--preset", default=None, help="quick (CPU default) or paper (GPU default)")
     p.add_argument("--out", default=None, help="output folder (default results/<preset>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -121,7 +130,40 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             raise BadInput(f"--preset {args.preset!r} is not defined for env {e!r}")
     args.envs, args.methods = envs, methods
     args.out = pathlib.Path(args.out or f"results/{args.preset}")
+    args.choices, args.applied = load_choices(args)
     return args
+
+
+def load_choices(args):
+    """The grid's choices file (parsed) and the choices this run applies,
+    ``{env: {method: values}}``; refuses a choice made on any of this run's seeds."""
+    from experiments import presets
+    if args.defaults not in DEFAULTS:
+        raise BadInput(f"--defaults {args.defaults!r}: allowed: {', '.join(DEFAULTS)}")
+    if args.defaults == "table4":
+        return None, {}
+    path = pathlib.Path(args.choices)
+    if not path.exists():
+        if path.resolve() != (pathlib.Path(__file__).parent / "grid_choices.json").resolve():
+            raise BadInput(f"--choices {path}: no such file")
+        return None, {}
+    try:
+        choices = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise BadInput(f"--choices {path}: not a JSON file ({e})")
+    applied, ours = {}, set(seed_numbers(args))
+    for e in args.envs:
+        for m in args.methods:
+            values, _ = presets.grid_choice(choices, e, m, args.preset, args.overrides)
+            if not values:
+                continue
+            used = sorted(ours & set(choices[e][args.preset][m]["selection_seeds"]))
+            if used:
+                raise BadInput(f"--seed {args.seed} --seeds {args.seeds}: seeds {used[0]}..{used[-1]} are seeds "
+                               f"the grid search chose {e}/{m} on ({path}); report on other seeds, or pass "
+                               "--defaults table4")
+            applied.setdefault(e, {})[m] = values
+    return choices, applied
 
 
 def run_descriptor(args) -> dict:
@@ -129,7 +171,8 @@ def run_descriptor(args) -> dict:
     return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "first_seed": args.seed,
             "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows, "preset": args.preset,
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
-            "programs": args.programs, "compiler_options": args.compiler_options}
+            "programs": args.programs, "compiler_options": args.compiler_options,
+            "defaults": args.defaults, "grid_choices": args.applied}
 
 
 def check_out(args, run: dict) -> None:
@@ -201,6 +244,7 @@ COMPILER_OPTIONS = {
 # GPU is not measured yet.
 DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
+DEFAULTS = ("grid", "table4")
 
 
 # Programs compile in threads, but trace one at a time. JAX caches the jaxprs of
@@ -316,17 +360,19 @@ class Program:
         if self.done:
             return
         spec = presets.ENV_SPECS[env_name]
-        _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides)
+        _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides, args.choices)
         # BC trains only on D0: its session is derived from the initial state of a lane
         # that fits its first policy the same way (session.bc_row), so it needs no lane.
         self.bc_from = bc_source(methods, dynamic)
         self.lanes = [m for m in methods if not (m == "bc" and self.bc_from)]
-        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset, args.overrides)
+        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset, args.overrides,
+                                                    args.choices)
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
         self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
-                            "not_table4": presets.hyperparameter_sources(env_name, m),
+                            "not_table4": presets.hyperparameter_sources(env_name, m, args.preset,
+                                                                         args.choices, args.overrides),
                             "seed_numbers": seed_numbers(args)}
                         for m in methods}
         if self.bc_from:
@@ -616,6 +662,7 @@ def main(argv=None) -> int:
     by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.lead)] for p in programs}
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
     summary = {"preset": args.preset, "seeds": args.seeds, "first_seed": args.seed, "envs": args.envs,
+               "defaults": args.defaults, "grid_choices": args.applied,
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,

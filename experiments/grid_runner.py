@@ -52,7 +52,8 @@ def run_descriptor(args) -> dict:
     import jax
     return {"envs": args.envs, "methods": args.methods, "grid": args.grid, "preset": args.preset,
             "seeds": args.seeds, "first_seed": args.seed, "zero_factors": args.zero_factors,
-            "threshold_rows": args.threshold_rows, "jax_version": jax.__version__}
+            "threshold_rows": args.threshold_rows, "axes": getattr(args, "axes", {}),
+            "jax_version": jax.__version__}
 
 
 class MethodGrid:
@@ -63,8 +64,16 @@ class MethodGrid:
         from rnd_dagger_jax.config import validate_triggers
         self.env, self.method, self.args = env, method, args
         self.folder = args.out / env / method
-        self.axes = grids.axes_of(args.grid, method)
-        self.base_static, self.base_dynamic = presets.method_settings(env, method, args.preset, args.overrides)
+        self.axes = {**grids.axes_of(args.grid, method), **getattr(args, "axes", {})}
+        # Table 4's values (and OVERRIDES) under every axis; the ``met`` grid tunes W on top of
+        # the method's grid choice, and records its own under "<method>+met" (Table 3's rows:
+        # the benchmark's Table 1 rows keep W = 0)
+        choices = None
+        if args.grid == "met" and args.choices.exists():
+            choices = json.loads(args.choices.read_text())
+        self.choice_key = f"{method}+met" if args.grid == "met" else method
+        self.base_static, self.base_dynamic = presets.method_settings(env, method, args.preset,
+                                                                      args.overrides, choices)
         self.points, self.skipped = [], []
         for p in grid.expand(self.axes):
             try:
@@ -116,7 +125,8 @@ class MethodGrid:
                   "rule": "best mean final task performance among points with finite values and "
                           "full quotas (all points when none has them); ties within one standard "
                           "error of the best broken by the lower mean total expert time"}
-        return {"env": self.env, "method": self.method, "grid": self.args.grid, "preset": self.args.preset,
+        return {"env": self.env, "method": self.method, "choice_key": self.choice_key,
+                "grid": self.args.grid, "preset": self.args.preset,
                 "axes": self.axes, "seed_numbers": seed_numbers(self.args),
                 "zero_factors": self.args.zero_factors, "threshold_rows": self.args.threshold_rows,
                 "samples_per_iteration": T, "n_points": len(points), "points": points,
@@ -388,7 +398,7 @@ def update_choices(path: pathlib.Path, result: dict, out: pathlib.Path) -> None:
     reads (other entries are kept)."""
     choices = json.loads(path.read_text()) if path.exists() else {}
     c = result["choice"]
-    choices.setdefault(result["env"], {}).setdefault(result["preset"], {})[result["method"]] = {
+    choices.setdefault(result["env"], {}).setdefault(result["preset"], {})[result["choice_key"]] = {
         "values": c["values"], "grid": result["grid"], "source": str(out),
         "selection_seeds": result["seed_numbers"], "zero_factors": result["zero_factors"],
         "threshold_rows": result["threshold_rows"], "task_performance": c["task_performance"],

@@ -3,7 +3,7 @@
     python -m experiments.grid_search --env racecar[,maze,halfcheetah]
         --method rnd_dagger[,dagger,lazy_dagger,ensemble_dagger] --grid paper|vmappable|small|met
         [--preset paper|quick|tiny] [--seeds 8] [--seed 1000] [--out results/grid-NAME]
-        [--resume] [--devices N] [--max-lanes N] [--compile-workers N] [--choices PATH]
+        [--axis NAME=v1,v2,...] [--resume] [--devices N] [--max-lanes N] [--compile-workers N] [--choices PATH]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
 
 The grids are data (``experiments/grids.py``). The points of one combination of static
@@ -47,6 +47,8 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--seed", type=int, default=1000, help="first selection seed (default 1000: not reported)")
     p.add_argument("--out", default=None, help="output folder (default results/grid-<grid>-<preset>)")
+    p.add_argument("--axis", action="append", default=[],
+                   help="NAME=v1,v2,...: replace (or add) one axis of the grid; repeatable")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--devices", type=int, default=None, help="devices the points are split over (default 1)")
     p.add_argument("--max-lanes", type=int, default=None,
@@ -97,11 +99,33 @@ def parse_args(argv=None):
         if a.preset not in presets.ENV_SPECS[e].presets:
             raise ValueError(f"--preset {a.preset!r} is not defined for env {e!r}; allowed: "
                              + ", ".join(presets.ENV_SPECS[e].presets))
+    a.axes = parse_axes(a.axis)
     a.max_lanes = a.max_lanes or (2048 if gpu else 64)
     a.overrides = {"zero_factor": a.zero_factors, "threshold_rows": a.threshold_rows}
     a.out = pathlib.Path(a.out or f"results/grid-{a.grid}-{a.preset}")
     a.choices = pathlib.Path(a.choices)
     return a
+
+
+def parse_axes(items) -> dict:
+    """``["lambda_factor=2,3", ...]`` -> ``{"lambda_factor": [2.0, 3.0]}`` (ints for int fields)."""
+    import dataclasses
+    from rnd_dagger_jax import HyperParams, SessionConfig, grid
+    kinds = {f.name: f.type for f in dataclasses.fields(SessionConfig)}
+    ints = {"min_expert_time", "hg_reaction_delay", "hg_trend_horizon"}
+    out = {}
+    for item in items:
+        name, sep, values = item.partition("=")
+        if not sep:
+            raise ValueError(f"--axis {item!r}: allowed: NAME=v1,v2,... (a HyperParams or SessionConfig field)")
+        is_int = name in ints or kinds.get(name) == "int"
+        try:
+            out[name] = [int(v) if is_int else float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--axis {item!r}: values must be {'integers' if is_int else 'numbers'}")
+    if out:
+        grid.validate_axes(out)
+    return out
 
 
 def check_out(args, run: dict) -> None:

@@ -229,9 +229,30 @@ OVERRIDES = {
 }
 
 
-def hyperparameter_sources(env: str, method: str) -> Dict[str, str]:
-    """Field -> why its default is not Table 4's, for the fields ``OVERRIDES`` sets."""
-    return {k: src for k, (_, src) in OVERRIDES.get(env, {}).get(method, {}).items()}
+def grid_choice(choices: Optional[dict], env: str, method: str, preset: str,
+                overrides: Optional[dict] = None) -> Tuple[dict, Optional[str]]:
+    """``(values, source)`` the grid search chose for (env, preset, method) in ``choices``
+    (the parsed ``experiments/grid_choices.json``), or ``({}, None)`` when there is none or
+    it was chosen under other threshold readings than ``overrides``'s."""
+    c = (choices or {}).get(env, {}).get(preset, {}).get(method)
+    if not c:
+        return {}, None
+    ov = overrides or {}
+    if (c.get("zero_factors", "off") != ov.get("zero_factor", "off")
+            or c.get("threshold_rows", "heldout") != ov.get("threshold_rows", "heldout")):
+        return {}, None
+    seeds = c["selection_seeds"]
+    return dict(c["values"]), (f"grid search {c['grid']!r} in {c['source']} on seeds "
+                               f"{seeds[0]}-{seeds[-1]} ({c.get('device', '?')})")
+
+
+def hyperparameter_sources(env: str, method: str, preset: Optional[str] = None,
+                           choices: Optional[dict] = None, overrides: Optional[dict] = None) -> Dict[str, str]:
+    """Field -> why its default is not Table 4's: ``OVERRIDES``, then the grid's choices."""
+    out = {k: src for k, (_, src) in OVERRIDES.get(env, {}).get(method, {}).items()}
+    values, src = grid_choice(choices, env, method, preset, overrides)
+    out.update({k: src for k in values})
+    return out
 
 
 PROGRAMS = ("split", "per-env")
@@ -252,9 +273,11 @@ def method_groups(methods, programs: str = "split"):
     return [g for g in (single, [m for m in methods if m == "ensemble_dagger"]) if g]
 
 
-def method_settings(env: str, method: str, preset: str, overrides: Optional[dict] = None):
+def method_settings(env: str, method: str, preset: str, overrides: Optional[dict] = None,
+                    choices: Optional[dict] = None):
     """``(SessionConfig kwargs, HyperParams kwargs)`` of one (env, method, preset);
-    ``overrides``: SessionConfig fields set on top (the benchmark's protocol flags)."""
+    ``overrides``: SessionConfig fields set on top (the benchmark's protocol flags);
+    ``choices``: the grid search's choices (``grid_choice``), on top of Table 4."""
     spec = ENV_SPECS[env]
     if preset not in spec.presets:
         raise ValueError(f"preset {preset!r} is not defined for env {env!r}; allowed: {', '.join(spec.presets)}")
@@ -264,7 +287,8 @@ def method_settings(env: str, method: str, preset: str, overrides: Optional[dict
     static.update(overrides or {})
     dynamic = dict(static.pop("hyper", {}))  # the preset's HyperParams (learning rates)
     chosen = {**spec.table4.get(method, {}),
-              **{k: v for k, (v, _) in OVERRIDES.get(env, {}).get(method, {}).items()}}
+              **{k: v for k, (v, _) in OVERRIDES.get(env, {}).get(method, {}).items()},
+              **grid_choice(choices, env, method, preset, overrides)[0]}
     for k, v in chosen.items():
         (static if k in STATIC_KEYS else dynamic)[k] = v
     return static, dynamic
@@ -291,13 +315,14 @@ PAPER_TABLE6 = {
 }
 
 
-def method_batch(env: str, methods, preset: str, overrides: Optional[dict] = None):
+def method_batch(env: str, methods, preset: str, overrides: Optional[dict] = None,
+                 choices: Optional[dict] = None):
     """One compiled session of several methods (``SessionConfig(method="any")``):
     ``(config, HyperParams stacked over methods, each method's HyperParams kwargs)``."""
     import jax
     import jax.numpy as jnp
     from rnd_dagger_jax import HyperParams, SessionConfig
-    static, dynamic = env_settings(env, methods, preset, overrides)
+    static, dynamic = env_settings(env, methods, preset, overrides, choices)
     hps = [HyperParams.create(method=m, **dynamic[m]) for m in methods]
     cfg = SessionConfig(method="any", any_methods=tuple(methods), **static)
     return cfg, jax.tree.map(lambda *x: jnp.stack(x), *hps), dynamic
@@ -311,13 +336,14 @@ def method_session(env: str, methods, preset: str, overrides: Optional[dict] = N
     return cfg, hp, make_session(env_, expert, cfg, hp)
 
 
-def env_settings(env: str, methods, preset: str, overrides: Optional[dict] = None):
+def env_settings(env: str, methods, preset: str, overrides: Optional[dict] = None,
+                 choices: Optional[dict] = None):
     """For one compiled session of several methods: the env's static config (the static
     knobs of every method merged: they only matter to the method that reads them) and each
     method's HyperParams kwargs."""
     static, dynamic = {"ensemble_size": 1}, {}
     for m in methods:
-        st, dy = method_settings(env, m, preset, overrides)
+        st, dy = method_settings(env, m, preset, overrides, choices)
         static.update(st)
         dynamic[m] = dy
     return static, dynamic

@@ -1,0 +1,65 @@
+"""rnd_dagger_jax.grid: expansion, grouping into programs, stacking, the selection rule."""
+
+import numpy as np
+import pytest
+
+from rnd_dagger_jax import grid
+
+
+def test_expand_is_the_product_in_axis_order_and_groups_by_static_values():
+    pts = grid.expand({"history_length": [0, 2], "lambda_factor": [1.0, 2.0, 3.0]})
+    assert len(pts) == 6
+    assert pts[0] == {"history_length": 0, "lambda_factor": 1.0}
+    assert pts[1] == {"history_length": 0, "lambda_factor": 2.0}  # the last axis varies fastest
+    groups = grid.by_static(pts)
+    assert list(groups) == [(("history_length", 0),), (("history_length", 2),)]
+    assert groups[(("history_length", 2),)] == [3, 4, 5]
+    assert grid.by_static(grid.expand({"beta0": [0.5, 0.8]})) == {(): [0, 1]}
+
+
+def test_stack_puts_each_points_values_over_the_base():
+    hp = grid.stack([{"lambda_factor": 3.0, "history_length": 5}, {"lambda_factor": 6.0}],
+                    {"lambda_factor": 2.0, "min_expert_time": 7})
+    assert np.asarray(hp.lambda_factor).tolist() == [3.0, 6.0]
+    assert np.asarray(hp.min_expert_time).tolist() == [7, 7]
+    assert str(np.asarray(hp.min_expert_time).dtype) == "int32"
+
+
+@pytest.mark.parametrize("axes, message", [
+    ({}, "grid: no axes; allowed: {field: [values]} over HyperParams or SessionConfig fields"),
+    ({"lambda_factor": []}, "grid axis 'lambda_factor' is empty; allowed: a non-empty list of values"),
+    ({"lambda_factor": [2.0, 2.0]}, "grid axis 'lambda_factor' = [2.0, 2.0] repeats a value; allowed: distinct values"),
+    ({"method": [0, 1]}, "grid axis 'method': a grid tunes one method; allowed: its hyperparameters"),
+])
+def test_bad_axes_are_refused_with_the_axis_named(axes, message):
+    with pytest.raises(ValueError) as e:
+        grid.expand(axes)
+    assert str(e.value) == message
+
+
+def test_unknown_axis_lists_the_allowed_fields():
+    with pytest.raises(ValueError, match=r"grid axis 'lamda' is not a HyperParams or SessionConfig field; "
+                                         r"allowed: lambda_factor, .*history_length"):
+        grid.expand({"lamda": [1.0]})
+
+
+def test_select_takes_the_best_then_the_cheapest_within_one_standard_error():
+    perf = np.array([[0.80, 0.90], [0.84, 0.86], [0.50, 0.52]])  # means 0.85 / 0.85 / 0.51
+    time_ = np.array([[900, 900], [400, 500], [10, 10]])
+    c = grid.select(perf, time_)
+    # point 0 and 1 tie (0.85 each; se of the best 0.05); point 1 costs less expert time
+    assert c.tied == (0, 1) and c.index == 1 and c.quotas_filled and c.eligible == 3
+    # a point clearly better but not within the tie wins regardless of its expert time
+    perf2 = np.array([[0.95, 0.96], [0.84, 0.86]])
+    assert grid.select(perf2, np.array([[900, 900], [1, 1]])).index == 0
+
+
+def test_select_skips_short_quotas_and_nonfinite_points_unless_nothing_else_is_left():
+    perf = np.array([[0.9, 0.9], [0.5, 0.6], [np.nan, 1.0]])
+    time_ = np.ones((3, 2))
+    c = grid.select(perf, time_, full_quota=np.array([False, True, True]))
+    assert (c.index, c.eligible, c.quotas_filled) == (1, 1, True)
+    c = grid.select(perf, time_, full_quota=np.array([False, False, False]))
+    assert (c.index, c.eligible, c.quotas_filled) == (0, 2, False)
+    with pytest.raises(ValueError, match="every point has a non-finite"):
+        grid.select(np.full((2, 2), np.nan), np.ones((2, 2)))

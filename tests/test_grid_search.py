@@ -1,0 +1,160 @@
+"""experiments.grid_search: outputs, one trace per static combination, a vmapped point equal
+to the point alone, the choice reaching the benchmark, disjoint seeds, resume, bad input."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import benchmark, grid_runner, grid_search
+from rnd_dagger_jax import grid, seed_keys
+
+# RND-DAgger's small grid on the test env: two static combinations (history 0 and 2) of two
+# lambda factors each; --max-lanes 2 with 2 seeds: one point per chunk, two chunks a program
+ARGS = ["--env", "pointreach", "--method", "rnd_dagger", "--grid", "small", "--preset", "tiny",
+        "--seeds", "2", "--max-lanes", "2"]
+
+
+def run(out, *extra):
+    return grid_search.main(ARGS + ["--out", str(out), "--choices", str(out / "choices.json"), *extra])
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    out = tmp_path_factory.mktemp("grid") / "full"
+    assert run(out) == 0
+    return out
+
+
+def load(out):
+    return json.loads((out / "pointreach" / "rnd_dagger" / "grid.json").read_text())
+
+
+def test_outputs_schema(finished):
+    g = load(finished)
+    assert (g["env"], g["method"], g["grid"], g["preset"]) == ("pointreach", "rnd_dagger", "small", "tiny")
+    assert g["seed_numbers"] == [1000, 1001]
+    assert g["axes"] == {"history_length": [0, 2], "lambda_factor": [2.0, 4.0], "min_expert_time": [5]}
+    assert g["n_points"] == 4 and g["skipped"] == []
+    assert [p["values"] for p in g["points"]] == grid.expand(g["axes"])
+    T = g["samples_per_iteration"]
+    for p in g["points"]:
+        cv = p["curves"]
+        for f in grid_runner.CURVE_FIELDS:
+            assert np.asarray(cv[f]).shape == (3, 2), f  # [K+1 rounds, seeds]
+        assert p["final"]["task_performance"] == cv["task_performance"][-1]
+        assert np.asarray(cv["labels_added"])[1:].tolist() == [[T, T], [T, T]]
+        assert p["short_rounds"] == 0
+        assert np.all(np.diff(np.asarray(cv["dataset_size"]), axis=0) == T)
+    c = g["choice"]
+    assert g["points"][c["point"]]["values"] == c["values"]
+    assert c["table4"] == {"history_length": 2, "lambda_factor": 2.0, "min_expert_time": 5}
+    table = (finished / "table.md").read_text()
+    assert "| pointreach | RND-DAgger | 4 (0) |" in table
+    for name in ("heat_task_performance.png", "heat_context_switches.png"):
+        assert (finished / "pointreach" / "rnd_dagger" / name).stat().st_size > 1000
+    choices = json.loads((finished / "choices.json").read_text())
+    entry = choices["pointreach"]["tiny"]["rnd_dagger"]
+    assert entry["values"] == c["values"] and entry["selection_seeds"] == [1000, 1001]
+    assert entry["grid"] == "small" and entry["zero_factors"] == "off"
+
+
+def test_the_choice_follows_the_rule_on_the_recorded_values(finished):
+    g = load(finished)
+    perf = np.asarray([p["final"]["task_performance"] for p in g["points"]])
+    time_ = np.asarray([p["final"]["total_expert_time"] for p in g["points"]])
+    assert g["choice"]["point"] == grid.select(perf, time_).index
+
+
+def test_one_trace_per_static_combination(finished):
+    g = load(finished)
+    combos = g["combinations"]
+    assert [c["static"] for c in combos] == [{"history_length": 0}, {"history_length": 2}]
+    assert [c["timing"]["traces"] for c in combos] == [1, 1]
+    assert [(c["points"], c["chunk_points"], c["chunks"]) for c in combos] == [(2, 1, 2), (2, 1, 2)]
+
+
+def test_a_vmapped_point_equals_the_point_run_alone(finished, tmp_path):
+    args = grid_search.parse_args(ARGS + ["--out", str(tmp_path / "x"), "--choices", str(tmp_path / "c.json")])
+    mg = grid_runner.MethodGrid("pointreach", "rnd_dagger", args)
+    combo = mg.combinations[1]
+    combo.build()
+    pid = combo.point_ids[1]
+    hp = jax.tree.map(lambda x: x[0], grid.stack([mg.points[pid]], mg.base_dynamic))
+    _, m = jax.jit(combo.session.run)(hp, seed_keys(0, 2, first=1000)[1])
+    want = load(finished)["points"][pid]["curves"]
+    for f in ("dataset_size", "context_switches", "expert_frames", "total_expert_time"):
+        assert np.asarray(getattr(m, f)).tolist() == np.asarray(want[f])[:, 1].tolist(), f
+    np.testing.assert_allclose(np.asarray(m.task_performance), np.asarray(want["task_performance"])[:, 1], rtol=1e-6)
+
+
+def test_the_choice_reaches_the_benchmark_and_seeds_must_be_disjoint(finished, tmp_path, capsys):
+    choice = load(finished)["choice"]["values"]
+    bench = ["--envs", "pointreach", "--methods", "rnd_dagger", "--preset", "tiny", "--seeds", "2",
+             "--choices", str(finished / "choices.json")]
+    # the grid chose on seeds 1000-1001: reporting on 1001-1002 is refused before compiling
+    assert benchmark.main(bench + ["--seed", "1001", "--out", str(tmp_path / "overlap")]) == 2
+    assert ("seeds 1001..1001 are seeds the grid search chose pointreach/rnd_dagger on"
+            in capsys.readouterr().err)
+    assert not (tmp_path / "overlap").exists()
+    assert benchmark.main(bench + ["--out", str(tmp_path / "b")]) == 0
+    cfg = json.loads((tmp_path / "b" / "pointreach" / "rnd_dagger" / "metrics.json").read_text())["config"]
+    for k, v in choice.items():
+        assert cfg[k] == v, k
+        assert cfg["not_table4"][k].startswith("grid search 'small' in ") and "seeds 1000-1001" in cfg["not_table4"][k]
+    run_json = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert run_json["defaults"] == "grid" and run_json["grid_choices"] == {"pointreach": {"rnd_dagger": choice}}
+    # --defaults table4 ignores the file
+    args = benchmark.parse_args(bench + ["--defaults", "table4", "--out", str(tmp_path / "t")])
+    assert args.applied == {}
+
+
+def test_kill_and_resume_gives_the_same_grid(finished, tmp_path, monkeypatch):
+    out = tmp_path / "killed"
+    seen = []
+
+    def stop(name):
+        seen.append(name)
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(grid_runner, "after_chunk", stop)
+    with pytest.raises(KeyboardInterrupt):
+        run(out)
+    assert not (out / "pointreach" / "rnd_dagger" / "grid.json").exists()
+    assert len(list((out / "pointreach" / "rnd_dagger" / "chunks").glob("*-*.json"))) == 1
+    assert run(out) == 2  # without --resume: refused
+    assert run(out, "--resume") == 0
+    assert len(seen) == 4  # the three missing chunks ran, the finished one did not
+    assert grid_runner.strip_timing(load(out)) == grid_runner.strip_timing(load(finished))
+    # a resume with other settings is refused
+    assert run(out, "--resume", "--seed", "7") == 2
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--grid", "huge"], "--grid 'huge': allowed: paper, vmappable, small, met"),
+    (["--method", "rnd_daggr"], "--method: unknown method 'rnd_daggr'; allowed: dagger, lazy_dagger, "
+                                "ensemble_dagger, rnd_dagger"),
+    (["--method", "hg_dagger"], "--method hg_dagger: no grid: HG-DAgger's gate is the simulated human"),
+    (["--axis", "lambda_factor="], "grid axis 'lambda_factor' is empty; allowed: a non-empty list of values"),
+    (["--axis", "lambda_factor"], "--axis 'lambda_factor': allowed: NAME=v1,v2,..."),
+    (["--seeds", "1"], "--seeds 1: allowed values are integers >= 2"),
+])
+def test_bad_input_exits_2_before_compiling(tmp_path, capsys, extra, message):
+    out = tmp_path / "bad"
+    assert grid_search.main(ARGS + extra + ["--out", str(out), "--choices", str(tmp_path / "c.json")]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "c.json").exists()
+
+
+def test_zero_factor_points_are_listed_as_skipped(tmp_path):
+    args = grid_search.parse_args(["--env", "pointreach", "--method", "lazy_dagger", "--grid", "small",
+                                   "--preset", "tiny", "--out", str(tmp_path / "x")])
+    mg = grid_runner.MethodGrid("pointreach", "lazy_dagger", args)
+    assert [s["values"] for s in mg.skipped] == [{"lazy_beta_h_factor": 0.0, "lazy_divider": 2.0}]
+    assert "turns every trigger of 'lazy_dagger' off" in mg.skipped[0]["reason"]
+    assert len(mg.points) == 2
+    literal = grid_search.parse_args(["--env", "pointreach", "--method", "lazy_dagger", "--grid", "small",
+                                      "--preset", "tiny", "--zero-factors", "literal", "--out", str(tmp_path / "y")])
+    assert grid_runner.MethodGrid("pointreach", "lazy_dagger", literal).skipped == []
