@@ -57,30 +57,38 @@ def run_descriptor(args) -> dict:
 
 
 class MethodGrid:
-    """The grid of one (env, method): its points, skipped points and combinations."""
+    """The grid of one (env, method): its points, skipped points and combinations.
 
-    def __init__(self, env: str, method: str, args):
+    ``points`` (a list of ``{field: value}``) replaces the grid's expansion: the ablations
+    run named variants this way, on ``choices`` (the parsed choices file: the method's grid
+    choice under every point; by default Table 4's values and ``presets.OVERRIDES``)."""
+
+    def __init__(self, env: str, method: str, args, points: Optional[List[dict]] = None,
+                 choices: Optional[dict] = None, folder: Optional[pathlib.Path] = None):
         from rnd_dagger_jax import grid
         from rnd_dagger_jax.config import validate_triggers
         self.env, self.method, self.args = env, method, args
-        self.folder = args.out / env / method
-        self.axes = {**grids.axes_of(args.grid, method), **getattr(args, "axes", {})}
-        # Table 4's values (and OVERRIDES) under every axis; the ``met`` grid tunes W on top of
-        # the method's grid choice, and records its own under "<method>+met" (Table 3's rows:
-        # the benchmark's Table 1 rows keep W = 0)
-        choices = None
-        if args.grid == "met" and args.choices.exists():
-            choices = json.loads(args.choices.read_text())
-        self.choice_key = f"{method}+met" if args.grid == "met" else method
+        self.folder = folder or args.out / env / method
+        if points is None:
+            self.axes = {**grids.axes_of(args.grid, method), **getattr(args, "axes", {})}
+            # the ``met`` grid tunes W on top of the method's grid choice and records its own
+            # under "<method>+met" (Table 3's rows: the benchmark's Table 1 rows keep W = 0)
+            if args.grid == "met" and choices is None and args.choices.exists():
+                choices = json.loads(args.choices.read_text())
+            self.choice_key = f"{method}+met" if args.grid == "met" else method
+        else:
+            self.axes, self.choice_key = None, None
         self.base_static, self.base_dynamic = presets.method_settings(env, method, args.preset,
                                                                       args.overrides, choices)
         self.points, self.skipped = [], []
-        for p in grid.expand(self.axes):
+        for p in grid.expand(self.axes) if points is None else points:
             try:
                 hp = grid.stack([p], self.base_dynamic)
-                validate_triggers(hp, method, args.zero_factors)
+                validate_triggers(hp, method, p.get("zero_factor", args.zero_factors))
                 self.points.append(p)
             except ValueError as e:
+                if points is not None:
+                    raise
                 self.skipped.append({"values": p, "reason": str(e)})
         groups = grid.by_static(self.points)
         self.combinations = [Combination(self, i, dict(static), ids) for i, (static, ids) in enumerate(groups.items())]
@@ -109,6 +117,14 @@ class MethodGrid:
                            "final": {f: cv[f][-1] for f in ("task_performance", "context_switches",
                                                             "total_expert_time", "dataset_size")},
                            "short_rounds": int(np.sum(labels < T)), "curves": cv})
+        base = {"env": self.env, "method": self.method, "preset": self.args.preset,
+                "seed_numbers": seed_numbers(self.args), "zero_factors": self.args.zero_factors,
+                "threshold_rows": self.args.threshold_rows, "samples_per_iteration": T,
+                "n_points": len(points), "points": points,
+                "combinations": [c.record() for c in self.combinations],
+                "jax_version": jax.__version__, "versions": versions(), "device": devices}
+        if self.axes is None:
+            return base
         perf = np.asarray([p["final"]["task_performance"] for p in points])
         time_ = np.asarray([p["final"]["total_expert_time"] for p in points])
         full = np.asarray([p["short_rounds"] == 0 for p in points])
@@ -125,14 +141,8 @@ class MethodGrid:
                   "rule": "best mean final task performance among points with finite values and "
                           "full quotas (all points when none has them); ties within one standard "
                           "error of the best broken by the lower mean total expert time"}
-        return {"env": self.env, "method": self.method, "choice_key": self.choice_key,
-                "grid": self.args.grid, "preset": self.args.preset,
-                "axes": self.axes, "seed_numbers": seed_numbers(self.args),
-                "zero_factors": self.args.zero_factors, "threshold_rows": self.args.threshold_rows,
-                "samples_per_iteration": T, "n_points": len(points), "points": points,
-                "skipped": self.skipped, "choice": choice,
-                "combinations": [c.record() for c in self.combinations],
-                "jax_version": jax.__version__, "versions": versions(), "device": devices}
+        return {**base, "choice_key": self.choice_key, "grid": self.args.grid, "axes": self.axes,
+                "skipped": self.skipped, "choice": choice}
 
 
 def seed_numbers(args) -> list:

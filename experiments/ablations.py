@@ -1,0 +1,219 @@
+"""The paper's ablations (Tables 3 and 5, Figs. 6 and 7) on the reporting seeds.
+
+    python -m experiments.ablations [--env racecar,maze,halfcheetah] [--preset paper|quick|tiny]
+        [--seeds 8] [--seed 0] [--choices experiments/grid_choices.json] [--out results/ablations-PRESET]
+        [--resume] [--devices N] [--max-lanes N]
+
+Rows, per env, each a variant of a method's chosen hyperparameters (the grid search's
+choice for this env and preset where there is one, Table 4's otherwise; the table says which):
+
+* Table 5: RND-DAgger; without MET (W = 0); with a smaller random network (hidden 32 and no
+  hidden layer when the chosen one is larger, else hidden 16); with the history changed
+  (none when the chosen history is > 0, else 10: the paper's "bigger historical context");
+  Lazy-DAgger beside them.
+* Table 3: Lazy- and Ensemble-DAgger without MET (W = 0, Table 1's rows) and with MET, W
+  from the ``met`` grid (``python -m experiments.grid_search --grid met``), or RND-DAgger's
+  chosen W where that grid has not run (the table marks it).
+* HalfCheetah: Lazy- and Ensemble-DAgger under the literal zero-factor reading
+  (``zero_factor = "literal"``: a factor of 0 is a threshold of 0).
+
+All variants of one method and static shape run in one compiled program (points x seeds,
+``experiments/grid_runner.py``), each finished chunk kept for ``--resume``. Output:
+``OUT/<env>/<method>/grid.json`` (every row's curves), ``OUT/<env>_ablations.md`` and
+``OUT/<env>_ablations.png`` (task performance and context switches against dataset size).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+
+# The paper's Table 5 (HalfCheetah) and Table 3 rows: (task performance, context switches)
+PAPER = {
+    "halfcheetah": {"RND-DAgger": ("2490 ± 160", "708 ± 130"), "RND-DAgger w/o MET": ("2432 ± 175", "1985 ± 215"),
+                    "RND-DAgger small network": ("2167 ± 140", "1136 ± 76"),
+                    "RND-DAgger history changed": ("2172 ± 290", "554 ± 90"),
+                    "Lazy-DAgger": ("2314 ± 278", "312 ± 45"), "Lazy-DAgger + MET": ("2374 ± 325", "78 ± 0"),
+                    "Ensemble-DAgger": ("2489 ± 108", "1452 ± 134"), "Ensemble-DAgger + MET": ("2502 ± 228", "315 ± 84")},
+    "racecar": {"RND-DAgger": ("0.944 ± 0.014", "368 ± 11"), "Lazy-DAgger": ("0.939 ± 0.025", "3437 ± 89"),
+                "Lazy-DAgger + MET": ("0.943 ± 0.011", "759 ± 39"), "Ensemble-DAgger": ("0.952 ± 0.018", "2785 ± 41"),
+                "Ensemble-DAgger + MET": ("0.935 ± 0.019", "77 ± 4")},
+    "maze": {"RND-DAgger": ("0.717 ± 0.018", "1214 ± 25"), "Lazy-DAgger": ("0.590 ± 0.057", "1238 ± 79"),
+             "Lazy-DAgger + MET": ("0.575 ± 0.101", "876 ± 71"), "Ensemble-DAgger": ("0.626 ± 0.045", "2871 ± 94"),
+             "Ensemble-DAgger + MET": ("0.707 ± 0.023", "2034 ± 79")},
+}
+
+
+def parse_args(argv=None):
+    from experiments import presets
+    from experiments.grid_search import DEFAULT_CHOICES
+    p = argparse.ArgumentParser(prog="python -m experiments.ablations", description=__doc__.split("\n")[0])
+    p.add_argument("--env", default=",".join(presets.ENVS))
+    p.add_argument("--preset", default=None)
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0, help="first reporting seed (default 0)")
+    p.add_argument("--choices", default=str(DEFAULT_CHOICES))
+    p.add_argument("--out", default=None)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--devices", type=int, default=None)
+    p.add_argument("--max-lanes", type=int, default=None)
+    p.add_argument("--compile-workers", type=int, default=None)
+    p.add_argument("--compiler-options", default="default")
+    a = p.parse_args(argv)
+    a.envs = [e for e in a.env.split(",") if e]
+    if not a.envs:
+        raise ValueError("--env needs at least one name")
+    for e in a.envs:
+        if e not in presets.ENVS + presets.TEST_ENVS:
+            raise ValueError(f"--env: unknown env {e!r}; allowed: {', '.join(presets.ENVS)}")
+    if a.seeds < 1:
+        raise ValueError(f"--seeds {a.seeds}: allowed values are integers >= 1")
+    if a.seed < 0:
+        raise ValueError(f"--seed {a.seed}: allowed values are integers >= 0")
+    for flag in ("max_lanes", "compile_workers", "devices"):
+        v = getattr(a, flag)
+        if v is not None and v < 1:
+            raise ValueError(f"--{flag.replace('_', '-')} {v}: allowed values are integers >= 1")
+    import jax
+    gpu = jax.default_backend() != "cpu"
+    a.preset = a.preset or ("paper" if gpu else "quick")
+    for e in a.envs:
+        if a.preset not in presets.ENV_SPECS[e].presets:
+            raise ValueError(f"--preset {a.preset!r} is not defined for env {e!r}")
+    a.max_lanes = a.max_lanes or (2048 if gpu else 64)
+    a.zero_factors, a.threshold_rows = "off", "heldout"
+    a.overrides = {"zero_factor": "off", "threshold_rows": "heldout"}
+    a.grid = "ablations"
+    a.methods = ["rnd_dagger", "lazy_dagger", "ensemble_dagger"]
+    a.out = pathlib.Path(a.out or f"results/ablations-{a.preset}")
+    path = pathlib.Path(a.choices)
+    if not path.exists() and path.resolve() != DEFAULT_CHOICES.resolve():
+        raise ValueError(f"--choices {path}: no such file")
+    a.choices_data = json.loads(path.read_text()) if path.exists() else {}
+    used = set(range(a.seed, a.seed + a.seeds))
+    for e in a.envs:
+        for m, c in a.choices_data.get(e, {}).get(a.preset, {}).items():
+            clash = sorted(used & set(c["selection_seeds"]))
+            if clash:
+                raise ValueError(f"--seed {a.seed} --seeds {a.seeds}: seeds {clash[0]}..{clash[-1]} are seeds the "
+                                 f"grid search chose {e}/{m} on ({path}); report on other seeds")
+    return a
+
+
+def rows(env: str, args) -> Dict[str, List[Tuple[str, dict]]]:
+    """method -> [(row label, point values)], the point on top of the method's chosen values."""
+    from experiments import presets
+    ch = args.choices_data
+    st, dy = presets.method_settings(env, "rnd_dagger", args.preset, args.overrides, ch)
+    hidden, layers, hist, w = st["rnd_hidden"], st["rnd_layers"], st["history_length"], dy["min_expert_time"]
+    small = {"rnd_hidden": 32, "rnd_layers": 0} if (hidden, layers) != (32, 0) else {"rnd_hidden": 16, "rnd_layers": 0}
+    out = {"rnd_dagger": [("RND-DAgger", {}), ("RND-DAgger w/o MET", {"min_expert_time": 0}),
+                          ("RND-DAgger small network", small),
+                          ("RND-DAgger history changed", {"history_length": 0 if hist > 0 else 10})]}
+    for m, name in (("lazy_dagger", "Lazy-DAgger"), ("ensemble_dagger", "Ensemble-DAgger")):
+        met = ch.get(env, {}).get(args.preset, {}).get(f"{m}+met")
+        w_met = met["values"]["min_expert_time"] if met else w
+        out[m] = [(name, {"min_expert_time": 0}),
+                  (f"{name} + MET" + ("" if met else " (W of RND-DAgger: no met grid)"), {"min_expert_time": w_met})]
+    if env == "halfcheetah":
+        out["lazy_dagger"].append(("Lazy-DAgger, literal zero factors",
+                                   {"min_expert_time": 0, "lazy_beta_h_factor": 0.0, "zero_factor": "literal"}))
+        out["ensemble_dagger"].append(("Ensemble-DAgger, literal zero factors",
+                                       {"min_expert_time": 0, "ensemble_chi_factor": 0.0, "zero_factor": "literal"}))
+    return out
+
+
+def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], args) -> str:
+    from experiments import presets, report
+    lines = [f"# Ablations on {env} ({args.preset} preset, seeds {args.seed}-{args.seed + args.seeds - 1}, "
+             "mean ± std at the last iteration)", "",
+             "| row | task performance | context switches | total expert time | dataset size | short rounds | "
+             "paper: task performance | paper: switches |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    paper = PAPER.get(env, {})
+    for m, res in results.items():
+        for p, label in zip(res["points"], labels[m]):
+            f = p["final"]
+            perf, sw = np.asarray(f["task_performance"]), np.asarray(f["context_switches"])
+            et, ds = np.asarray(f["total_expert_time"]), np.asarray(f["dataset_size"])
+            pp, ps = paper.get(label.split(" (")[0], ("", ""))
+            lines.append(f"| {label} | {report.fmt(perf.mean(), 'task_performance', env)} ± "
+                         f"{report.fmt(perf.std(), 'task_performance', env)} | {sw.mean():.0f} ± {sw.std():.0f} | "
+                         f"{et.mean():.0f} ± {et.std():.0f} | {ds.mean():.0f} | {p['short_rounds']} | {pp} | {ps} |")
+    sources = {m: presets.hyperparameter_sources(env, m, args.preset, args.choices_data, args.overrides)
+               for m in results}
+    lines += ["", "Chosen values' sources (Table 4 where none is named): "
+              + "; ".join(f"{m}: {s or 'Table 4'}" for m, s in sources.items()), ""]
+    return "\n".join(lines)
+
+
+def plot(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], path: pathlib.Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for m, res in results.items():
+        for p, label in zip(res["points"], labels[m]):
+            cv = p["curves"]
+            size = np.asarray(cv["dataset_size"], float).mean(1)
+            perf, cs = np.asarray(cv["task_performance"], float), np.asarray(cv["context_switches"], float)
+            line, = ax1.plot(size, perf.mean(1), "-o", ms=3, label=label)
+            ax1.fill_between(size, perf.mean(1) - perf.std(1), perf.mean(1) + perf.std(1), color=line.get_color(), alpha=0.12)
+            ax2.plot(size, cs.mean(1), "-o", ms=3, color=line.get_color(), label=label)
+    ax1.set(xlabel="dataset size", ylabel="task performance", title=f"{env}: ablations, task performance")
+    ax2.set(xlabel="dataset size", ylabel="context switches (cumulative)", title=f"{env}: context switches")
+    ax1.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    from experiments import grid_runner
+    from experiments.grid_search import check_out
+    try:
+        args = parse_args(argv)
+        run = {**grid_runner.run_descriptor(args), "choices": {e: args.choices_data.get(e, {}).get(args.preset, {})
+                                                               for e in args.envs}}
+        check_out(args, run)
+        plans = {e: rows(e, args) for e in args.envs}
+        grids_ = {(e, m): grid_runner.MethodGrid(e, m, args, points=[v for _, v in r], choices=args.choices_data)
+                  for e, plan in plans.items() for m, r in plan.items()}
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    import jax
+    from experiments.benchmark import TRACE_LOCK, compiler_options, device_name
+    args.out.mkdir(parents=True, exist_ok=True)
+    grid_runner.write_json(args.out / "grid_run.json", run)
+    print(f"ablations: preset {args.preset}, envs {','.join(args.envs)}, seeds {args.seed}.."
+          f"{args.seed + args.seeds - 1}; jax {jax.__version__} on {device_name()}; out {args.out}", flush=True)
+    t0 = time.perf_counter()
+    done = {}
+
+    def on_done(mg):
+        res = mg.assemble(device_name())
+        res["labels"] = [label for label, _ in plans[mg.env][mg.method]]
+        grid_runner.write_json(mg.folder / "grid.json", res)
+        done[(mg.env, mg.method)] = res
+
+    grid_runner.run_all(list(grids_.values()), args, compiler_options(args.compiler_options), TRACE_LOCK, on_done)
+    for e, plan in plans.items():
+        results = {m: done[(e, m)] for m in plan}
+        labels = {m: [label for label, _ in r] for m, r in plan.items()}
+        (args.out / f"{e}_ablations.md").write_text(table_markdown(e, results, labels, args))
+        plot(e, results, labels, args.out / f"{e}_ablations.png")
+        print((args.out / f"{e}_ablations.md").read_text())
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""experiments.ablations: the rows of Tables 3 and 5 from the chosen values, and a run."""
+
+import json
+
+import pytest
+
+from experiments import ablations
+
+
+def args_for(tmp_path, *extra, choices=None):
+    path = tmp_path / "choices.json"
+    path.write_text(json.dumps(choices or {}))
+    return ablations.parse_args(["--preset", "paper", "--choices", str(path), "--out", str(tmp_path / "o"), *extra])
+
+
+def test_rows_vary_the_chosen_values_as_the_paper_does(tmp_path):
+    a = args_for(tmp_path)
+    hc = ablations.rows("halfcheetah", a)
+    # HalfCheetah's Table 4 RND-DAgger: hidden 128, 2 layers, no history, W 5
+    assert hc["rnd_dagger"] == [("RND-DAgger", {}), ("RND-DAgger w/o MET", {"min_expert_time": 0}),
+                                ("RND-DAgger small network", {"rnd_hidden": 32, "rnd_layers": 0}),
+                                ("RND-DAgger history changed", {"history_length": 10})]
+    assert hc["lazy_dagger"][1] == ("Lazy-DAgger + MET (W of RND-DAgger: no met grid)", {"min_expert_time": 5})
+    assert hc["lazy_dagger"][2][1] == {"min_expert_time": 0, "lazy_beta_h_factor": 0.0, "zero_factor": "literal"}
+    assert hc["ensemble_dagger"][2][1]["zero_factor"] == "literal"
+    rc = ablations.rows("racecar", a)  # hidden 32, no layer, history 10, W 30
+    assert rc["rnd_dagger"][2:] == [("RND-DAgger small network", {"rnd_hidden": 16, "rnd_layers": 0}),
+                                    ("RND-DAgger history changed", {"history_length": 0})]
+    assert len(rc["lazy_dagger"]) == 2  # the literal rows are HalfCheetah's
+
+
+def test_met_rows_take_the_met_grids_w(tmp_path):
+    met = {"values": {"min_expert_time": 15}, "selection_seeds": [1000, 1001], "grid": "met", "source": "x"}
+    a = args_for(tmp_path, choices={"racecar": {"paper": {"lazy_dagger+met": met}}})
+    assert ablations.rows("racecar", a)["lazy_dagger"][1] == ("Lazy-DAgger + MET", {"min_expert_time": 15})
+
+
+def test_reporting_on_the_selection_seeds_is_refused(tmp_path):
+    met = {"values": {"min_expert_time": 15}, "selection_seeds": [3, 4], "grid": "met", "source": "x"}
+    with pytest.raises(ValueError, match=r"seeds 3\.\.4 are seeds the grid search chose racecar/lazy_dagger\+met on"):
+        args_for(tmp_path, "--env", "racecar", choices={"racecar": {"paper": {"lazy_dagger+met": met}}})
+    with pytest.raises(ValueError, match="--choices .*nowhere.json: no such file"):
+        ablations.parse_args(["--choices", str(tmp_path / "nowhere.json")])
+
+
+def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(ablations, "rows", lambda env, args: {
+        "rnd_dagger": [("RND-DAgger", {}), ("RND-DAgger w/o MET", {"min_expert_time": 0})]})
+    (tmp_path / "c.json").write_text("{}")
+    out = tmp_path / "ab"
+    argv = ["--env", "pointreach", "--preset", "tiny", "--seeds", "2", "--choices", str(tmp_path / "c.json"),
+            "--out", str(out)]
+    assert ablations.main(argv) == 0
+    table = (out / "pointreach_ablations.md").read_text()
+    g = json.loads((out / "pointreach" / "rnd_dagger" / "grid.json").read_text())
+    assert g["labels"] == ["RND-DAgger", "RND-DAgger w/o MET"] and g["seed_numbers"] == [0, 1]
+    assert [c["timing"]["traces"] for c in g["combinations"]] == [1]  # both rows: one program
+    for p, label in zip(g["points"], g["labels"]):
+        sw = p["final"]["context_switches"]
+        assert f"| {label} |" in table and f"{sum(sw) / 2:.0f} ± " in table
+    assert (out / "pointreach_ablations.png").stat().st_size > 1000
+    assert ablations.main(argv) == 2 and "already holds a grid search" in capsys.readouterr().err
