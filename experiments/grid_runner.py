@@ -275,6 +275,14 @@ class Combination:
                 "timing": {"traces": self.traces, "compile_s": self.compile_s, "run_s": run_s}}
 
 
+def enable_cache() -> None:
+    """The benchmark's persistent compilation cache (``RND_DAGGER_JAX_CACHE``)."""
+    import jax
+    cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def device_memory() -> int:
     """Bytes of the first device's memory (the host's RAM on a CPU)."""
     import jax

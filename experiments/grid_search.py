@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import threading
@@ -156,9 +155,7 @@ def main(argv=None) -> int:
 
     import jax
     from experiments.benchmark import TRACE_LOCK, compiler_options, device_name
-    cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    grid_runner.enable_cache()
     args.out.mkdir(parents=True, exist_ok=True)
     grid_runner.write_json(args.out / "grid_run.json", run)
     n_points = sum(len(mg.points) for mg in method_grids)

@@ -48,8 +48,10 @@ def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
         "rnd_dagger": [("RND-DAgger", {}), ("RND-DAgger w/o MET", {"min_expert_time": 0})]})
     (tmp_path / "c.json").write_text("{}")
     out = tmp_path / "ab"
-    argv = ["--env", "pointreach", "--preset", "tiny", "--seeds", "2", "--choices", str(tmp_path / "c.json"),
-            "--out", str(out)]
+    # one point per chunk on seeds 0-1: the program of tests/test_grid_search.py's history-2
+    # combination (its persistent-cache entry, when that test ran first)
+    argv = ["--env", "pointreach", "--preset", "tiny", "--seeds", "2", "--max-lanes", "2",
+            "--choices", str(tmp_path / "c.json"), "--out", str(out)]
     assert ablations.main(argv) == 0
     table = (out / "pointreach_ablations.md").read_text()
     g = json.loads((out / "pointreach" / "rnd_dagger" / "grid.json").read_text())
