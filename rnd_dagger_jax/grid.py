@@ -115,3 +115,37 @@ def select(perf: np.ndarray, expert_time: np.ndarray, full_quota: Optional[np.nd
     time_ = expert_time.mean(axis=1)
     index = int(tied[np.argmin(time_[tied])])  # argmin takes the first of equal times
     return Choice(index, tuple(int(i) for i in tied), int(ok.sum()), quotas_filled)
+
+
+def check_grid(hp_grid: HyperParams, keys: jax.Array) -> int:
+    """Refuse a grid whose leaves do not share one leading axis, and keys that are not a
+    non-empty 1-D array of typed PRNG keys. Returns the number of points P."""
+    sizes = {}
+    for f in VMAPPABLE:
+        v = getattr(hp_grid, f)
+        shape = tuple(np.shape(v))
+        if len(shape) != 1:
+            raise ValueError(f"run_grid: HyperParams.{f} has shape {shape}; allowed: one leading grid axis "
+                             "[P] on every field (grid.stack builds it from a list of points)")
+        sizes[f] = shape[0]
+    if len(set(sizes.values())) != 1:
+        raise ValueError(f"run_grid: HyperParams fields have different grid sizes {sizes}; allowed: one size P")
+    if not (hasattr(keys, "dtype") and jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)):
+        raise ValueError("run_grid: keys must be typed PRNG keys (jax.random.key / seed_keys), got "
+                         f"dtype {getattr(keys, 'dtype', type(keys).__name__)}")
+    if keys.ndim != 1 or keys.shape[0] == 0:
+        raise ValueError(f"run_grid: keys have shape {tuple(keys.shape)}; allowed: [S] with S >= 1 (seed_keys)")
+    return next(iter(sizes.values()))
+
+
+def run_grid(session, hp_grid: HyperParams, keys: jax.Array):
+    """Every point of ``hp_grid`` (leading axis ``[P]``, ``stack``) for every seed of ``keys``
+    (``[S]``) in one compiled program. Checks the grid's axes, the keys and every point's
+    values first. Returns ``(state, metrics)`` with ``[P, S]`` leading axes (metrics
+    ``[P, S, K+1]``)."""
+    from rnd_dagger_jax.config import ANY, validate_hyperparams, validate_triggers
+    check_grid(hp_grid, keys)
+    cfg = session.cfg
+    validate_hyperparams(hp_grid, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
+    validate_triggers(hp_grid, cfg.method, cfg.zero_factor)
+    return jax.jit(points_run(session.run))(hp_grid, keys)

@@ -63,3 +63,52 @@ def test_select_skips_short_quotas_and_nonfinite_points_unless_nothing_else_is_l
     assert (c.index, c.eligible, c.quotas_filled) == (0, 2, False)
     with pytest.raises(ValueError, match="every point has a non-finite"):
         grid.select(np.full((2, 2), np.nan), np.ones((2, 2)))
+
+
+def _session():
+    from experiments import presets
+    from rnd_dagger_jax import SessionConfig, make_session
+    static, _ = presets.method_settings("pointreach", "rnd_dagger", "tiny")
+    static.update(n_iterations=1, bc_updates=20, rnd_updates=20, n_eval_episodes=2)
+    env, expert = presets.ENV_SPECS["pointreach"].build()
+    return make_session(env, expert, SessionConfig(method="rnd_dagger", **static))
+
+
+def test_run_grid_checks_axes_keys_and_values_before_compiling():
+    import jax
+    from rnd_dagger_jax import HyperParams, seed_keys
+    session = _session()
+    keys = seed_keys(0, 2)
+    with pytest.raises(ValueError, match=r"run_grid: HyperParams.lambda_factor has shape \(\); allowed: one "
+                                         r"leading grid axis \[P\]"):
+        grid.run_grid(session, HyperParams.create(), keys)
+    two = grid.stack([{"lambda_factor": 2.0}, {"lambda_factor": 4.0}])
+    odd = two.replace(min_expert_time=np.zeros(3, np.int32))
+    with pytest.raises(ValueError, match="run_grid: HyperParams fields have different grid sizes"):
+        grid.run_grid(session, odd, keys)
+    with pytest.raises(ValueError, match="run_grid: keys must be typed PRNG keys"):
+        grid.run_grid(session, two, jax.random.PRNGKey(0)[None])
+    with pytest.raises(ValueError, match=r"run_grid: keys have shape \(0,\); allowed: \[S\] with S >= 1"):
+        grid.run_grid(session, two, seed_keys(0, 0))
+    with pytest.raises(ValueError, match=r"HyperParams.lambda_factor = \[2.0, -1.0\] is invalid"):
+        grid.run_grid(session, grid.stack([{"lambda_factor": 2.0}, {"lambda_factor": -1.0}]), keys)
+    with pytest.raises(ValueError, match="turns every trigger of 'rnd_dagger' off"):
+        grid.run_grid(session, grid.stack([{"lambda_factor": 0.0}]), keys)
+
+
+def test_run_grid_runs_points_by_seeds_and_each_point_is_its_own_session():
+    import jax
+    from rnd_dagger_jax import seed_keys
+    session = _session()
+    keys = seed_keys(0, 2)
+    hp = grid.stack([{"lambda_factor": 1.0, "min_expert_time": 0}, {"lambda_factor": 8.0, "min_expert_time": 0}])
+    _, m = grid.run_grid(session, hp, keys)
+    assert np.asarray(m.dataset_size).shape == (2, 2, 2)
+    T = session.cfg.samples_per_iteration
+    assert np.all(np.diff(np.asarray(m.dataset_size), axis=-1) == T)
+    one = jax.tree.map(lambda x: x[1], hp)
+    _, alone = jax.jit(session.run)(one, keys[0])
+    assert np.asarray(m.context_switches)[1, 0].tolist() == np.asarray(alone.context_switches).tolist()
+    # the same seed's first fit in both points (lambda only scales the threshold): lambda 8x
+    lam = np.asarray(m.thresholds.lam)[:, :, 0]
+    np.testing.assert_allclose(lam[1], 8.0 * lam[0], rtol=1e-6)
