@@ -97,7 +97,6 @@ def test_run_grid_checks_axes_keys_and_values_before_compiling():
 
 
 def test_run_grid_runs_points_by_seeds_and_each_point_is_its_own_session():
-    import jax
     from rnd_dagger_jax import seed_keys
     session = _session()
     keys = seed_keys(0, 2)
@@ -106,9 +105,7 @@ def test_run_grid_runs_points_by_seeds_and_each_point_is_its_own_session():
     assert np.asarray(m.dataset_size).shape == (2, 2, 2)
     T = session.cfg.samples_per_iteration
     assert np.all(np.diff(np.asarray(m.dataset_size), axis=-1) == T)
-    one = jax.tree.map(lambda x: x[1], hp)
-    _, alone = jax.jit(session.run)(one, keys[0])
-    assert np.asarray(m.context_switches)[1, 0].tolist() == np.asarray(alone.context_switches).tolist()
+    # (a point equals itself run alone: tests/test_grid_search.py)
     # the same seed's first fit in both points (lambda only scales the threshold): lambda 8x
     lam = np.asarray(m.thresholds.lam)[:, :, 0]
     np.testing.assert_allclose(lam[1], 8.0 * lam[0], rtol=1e-6)
