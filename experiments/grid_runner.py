@@ -224,6 +224,7 @@ class Combination:
         from rnd_dagger_jax import grid, seed_keys, sharding
         self.build()
         t0 = time.perf_counter()
+        self.traces = 0  # this compilation's (a resumed run compiles again)
 
         def counted(hp, key):
             self.traces += 1  # runs once per trace, never per call

@@ -128,6 +128,7 @@ def test_kill_and_resume_gives_the_same_grid(finished, tmp_path, monkeypatch):
     assert run(out, "--resume") == 0
     assert len(seen) == 4  # the three missing chunks ran, the finished one did not
     assert grid_runner.strip_timing(load(out)) == grid_runner.strip_timing(load(finished))
+    assert [c["timing"]["traces"] for c in load(out)["combinations"]] == [1, 1]
     # a resume with other settings is refused
     assert run(out, "--resume", "--seed", "7") == 2
 
