@@ -130,8 +130,9 @@ class HyperParams:
 
     @staticmethod
     def create(**kw) -> "HyperParams":
-        """Build with explicit dtypes (int32 counts, float32 values): no weak types."""
-        ints = {"min_expert_time", "hg_reaction_delay", "method", "hg_trend_horizon"}
+        """Build with explicit dtypes (int32 counts, float32 values): no weak types. A
+        non-integer value of a count (``min_expert_time=2.7``) is refused, not truncated."""
+        ints = set(INT_FIELDS)
         base = dataclasses.asdict(HyperParams())
         unknown = set(kw) - set(base)
         if unknown:
@@ -145,9 +146,35 @@ class HyperParams:
                     f"HyperParams.method = {base['method']!r} is not a known method; allowed: "
                     + ", ".join(METHODS))
             base["method"] = METHODS.index(base["method"])
+        for k in ints:
+            _check_integral(k, base[k])
         return HyperParams(
             **{k: jnp.asarray(v, jnp.int32 if k in ints else jnp.float32) for k, v in base.items()}
         )
+
+
+INT_FIELDS = ("min_expert_time", "hg_reaction_delay", "method", "hg_trend_horizon")
+
+
+def _check_integral(name: str, v) -> None:
+    """Refuse a non-integer value of an integer field (it would be truncated silently)."""
+    import numpy as np
+    if isinstance(v, jax.core.Tracer):
+        return
+    a = np.asarray(v)
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise ValueError(f"HyperParams.{name} = {v!r} is invalid; allowed: an int")
+    if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a) & (a == np.round(a))):
+        raise ValueError(f"HyperParams.{name} = {a.tolist()!r} is invalid; allowed: an int "
+                         "(a non-integer value would be truncated)")
+
+
+def strong(hp: HyperParams) -> HyperParams:
+    """``hp`` with every leaf cast to its field's dtype (int32 counts, float32 values):
+    strong types, so that a compiled session is not traced again for a Python scalar."""
+    return hp.replace(**{f.name: jnp.asarray(getattr(hp, f.name),
+                                             jnp.int32 if f.name in INT_FIELDS else jnp.float32)
+                         for f in dataclasses.fields(hp)})
 
 
 def _positive_int(cfg: SessionConfig, name: str, allow_zero: bool = False) -> None:
@@ -317,6 +344,8 @@ def validate_hyperparams(hp: HyperParams, any_method: bool = False,
             raise ValueError(
                 f"HyperParams.method = {v.tolist()!r} is invalid for SessionConfig.any_methods = "
                 f"{tuple(any_methods)!r}; allowed: indices {allowed} of " + ", ".join(METHODS))
+    for name in INT_FIELDS:
+        _check_integral(name, getattr(hp, name))
     for name in ("min_expert_time", "hg_reaction_delay", "hg_trend_horizon"):
         v = values(name)
         if v is not None and np.any(v < 0):

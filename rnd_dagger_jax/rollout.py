@@ -14,7 +14,8 @@ and stops where the quota is reached, mid-episode or not. With B at most T / epi
 (the presets), DAgger's T labels are whole episodes and every method labels states from
 every phase of an episode. ``RoundStats`` records what a round did: labels added (a round
 that hits the step cap first has not filled its quota), frames visited, episodes started and
-finished, the furthest frame reached, alarms and non-finite measures.
+finished, the furthest frame reached, alarms, non-finite measures and observations, and
+labels outside the action space (``spaces.in_bounds``: the policy cannot reach them).
 
 Auto-reset uses a pool of fresh reset states drawn once per chunk (one ``reset`` per env per
 chunk, not per step, since a physics reset can cost as much as a step).
@@ -84,11 +85,13 @@ class RoundStats:
     frame_reached: jax.Array  # furthest frame of an episode reached (1-based)
     alarm_frames: jax.Array  # frames on which the method's trigger fired
     nonfinite_measures: jax.Array  # frames whose gate measure was NaN or infinite
+    nonfinite_obs: jax.Array  # frames whose observation was NaN or infinite
+    labels_out_of_bounds: jax.Array  # labels the policy cannot reach (spaces.in_bounds)
 
     @staticmethod
     def zeros() -> "RoundStats":
         z = jnp.zeros((), jnp.int32)
-        return RoundStats(z, z, z, z, z, z, z, z)
+        return RoundStats(z, z, z, z, z, z, z, z, z, z)
 
 
 class Frame(NamedTuple):
@@ -107,6 +110,8 @@ class Frame(NamedTuple):
     measures: gates.Measures  # what the gate saw (zeros for measures the method does not use)
     alarm: jax.Array  # bool: the method's trigger fired
     nonfinite: jax.Array  # bool: the gate's measure was not finite (the expert drove)
+    nonfinite_obs: jax.Array  # bool: the observation was not finite
+    out_of_bounds: jax.Array  # bool: the expert's label lies outside the action space
 
 
 def select(pred: jax.Array, on_true, on_false):
@@ -214,7 +219,8 @@ class Rollout:
         frame = Frame(obs, a_exp, rnd_input, labelled & finite,
                       jnp.asarray(state.info["pos"], jnp.float32) if "pos" in state.info else jnp.zeros((n, 2)),
                       expert, done, carry.episode, carry.t, success, measures,
-                      alarm, nonfinite)
+                      alarm, nonfinite, ~jnp.all(jnp.isfinite(obs), axis=-1),
+                      ~spaces.in_bounds(self.space, a_exp))
         n_expert = jnp.sum(expert.astype(jnp.int32))
         inc = Counters(
             context_switches=jnp.sum((expert & ~carry.gate.expert_in_control).astype(jnp.int32)),
@@ -267,7 +273,9 @@ class Rollout:
                     frame_reached=jnp.maximum(stats.frame_reached,
                                               jnp.where(active, jnp.max(frame.t) + 1, 0)),
                     alarm_frames=stats.alarm_frames + count(frame.alarm),
-                    nonfinite_measures=stats.nonfinite_measures + count(frame.nonfinite))
+                    nonfinite_measures=stats.nonfinite_measures + count(frame.nonfinite),
+                    nonfinite_obs=stats.nonfinite_obs + count(frame.nonfinite_obs),
+                    labels_out_of_bounds=stats.labels_out_of_bounds + count(frame.label & frame.out_of_bounds))
                 return (carry, counters, added, stats), frame
 
             (carry, counters, added, stats), frames = jax.lax.scan(

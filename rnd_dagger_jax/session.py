@@ -19,6 +19,8 @@ over ``HyperParams``; ``run_seeds`` does both with a host loop that can checkpoi
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
@@ -28,8 +30,8 @@ from flax import struct
 
 from rnd_dagger_jax import bc, gates, networks, normalize, rnd, spaces, thresholds
 from rnd_dagger_jax import buffer as buffer_lib
-from rnd_dagger_jax.config import (ANY, HyperParams, SessionConfig, validate_config, validate_hyperparams,
-                                   validate_triggers)
+from rnd_dagger_jax.config import (ANY, METHODS, HyperParams, SessionConfig, strong, validate_config,
+                                   validate_hyperparams, validate_triggers)
 from rnd_dagger_jax.rollout import Counters, Learner, Rollout, RolloutCarry, RoundStats
 
 
@@ -69,6 +71,8 @@ class IterationMetrics:
     frame_reached: jax.Array
     alarm_frames: jax.Array
     nonfinite_measures: jax.Array
+    nonfinite_obs: jax.Array  # collection frames whose observation was not finite
+    labels_out_of_bounds: jax.Array  # labels outside the action space (D0's for iteration 0)
     nonfinite_returns: jax.Array  # evaluation episodes whose return was not finite
     bc_loss: jax.Array
     rnd_loss: jax.Array
@@ -107,6 +111,7 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
         raise ValueError(
             f"SessionConfig.action_space has size {size} but env.action_size is {env_size}"
         )
+    validate_action_space(cfg.action_space, env)
     a = jax.eval_shape(expert, state, jax.random.key(0))
     if tuple(a.shape) != (size,):
         raise ValueError(
@@ -126,6 +131,29 @@ def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
             "allowed for this env: 'return'"
         )
     return obs_dim
+
+
+def validate_action_space(space: spaces.ActionSpace, env) -> None:
+    """Refuse a space that contradicts what the env declares (``envs.protocol``:
+    ``discrete_actions``, ``action_low``/``action_high``)."""
+    parts = spaces.parts_of(space)
+    discrete = getattr(env, "discrete_actions", None)
+    name = type(env).__name__
+    if discrete is True and any(isinstance(p, spaces.Box) for p in parts):
+        raise ValueError(
+            f"SessionConfig.action_space = {space!r} has continuous (Box) parts but {name} has "
+            f"discrete actions; allowed: {spaces.for_env(env)!r} (spaces.for_env(env))")
+    if discrete is False and any(isinstance(p, spaces.Keys) for p in parts):
+        raise ValueError(
+            f"SessionConfig.action_space = {space!r} has key (Keys) parts but {name} has "
+            f"continuous actions; allowed: {spaces.for_env(env)!r} (spaces.for_env(env))")
+    if isinstance(space, spaces.Box) and (hasattr(env, "action_low") or hasattr(env, "action_high")):
+        want = spaces.for_env(env)
+        if space.bounds()[0].tolist() != want.bounds()[0].tolist() or \
+                space.bounds()[1].tolist() != want.bounds()[1].tolist():
+            raise ValueError(
+                f"SessionConfig.action_space = {space!r} does not have {name}'s action bounds "
+                f"low = {want.low}, high = {want.high}; allowed: {want!r} (spaces.for_env(env))")
 
 
 def learner_of(s: SessionState) -> Learner:
@@ -204,7 +232,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
             episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
             frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
-            nonfinite_measures=r.nonfinite_measures, nonfinite_returns=perf[1],
+            nonfinite_measures=r.nonfinite_measures, nonfinite_obs=r.nonfinite_obs,
+            labels_out_of_bounds=r.labels_out_of_bounds, nonfinite_returns=perf[1],
             bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
         )
 
@@ -230,7 +259,9 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
         s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
         perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        return s, metrics_of(s, perf, RoundStats.zeros().replace(steps=d0_round.steps), bc_loss, rnd_loss)
+        d0_stats = RoundStats.zeros().replace(steps=d0_round.steps, nonfinite_obs=d0_round.nonfinite_obs,
+                                              labels_out_of_bounds=d0_round.labels_out_of_bounds)
+        return s, metrics_of(s, perf, d0_stats, bc_loss, rnd_loss)
 
     def iterate(hp: HyperParams, s: SessionState):
         k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
@@ -304,11 +335,62 @@ def seed_keys(seed: int, n_seeds: int, first: int = 0) -> jax.Array:
     """Typed keys ``[n_seeds]`` of seeds ``first, ..., first + n_seeds - 1`` (each seed
     ``i``'s key is ``fold_in(key(seed), i)``: it does not depend on ``n_seeds``, and
     ``first = 1000`` gives seeds disjoint from the default 0-7, for tuning)."""
-    for name, v in (("seed", seed), ("n_seeds", n_seeds), ("first", first)):
-        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
-            raise ValueError(f"seed_keys: {name} = {v!r} is invalid; allowed: an int >= 0")
+    for name, v, least in (("seed", seed, 0), ("n_seeds", n_seeds, 1), ("first", first, 0)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < least:
+            raise ValueError(f"seed_keys: {name} = {v!r} is invalid; allowed: an int >= {least}")
     return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(
         first + jnp.arange(n_seeds, dtype=jnp.int32))
+
+
+def check_keys(keys, caller: str = "run_seeds") -> None:
+    """Refuse keys that are not a non-empty 1-D array of typed PRNG keys."""
+    if not (hasattr(keys, "dtype") and jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)):
+        raise ValueError(f"{caller}: keys must be typed PRNG keys (jax.random.key / seed_keys), got "
+                         f"dtype {getattr(keys, 'dtype', type(keys).__name__)}")
+    if keys.ndim != 1 or keys.shape[0] == 0:
+        raise ValueError(f"{caller}: keys have shape {tuple(keys.shape)}; allowed: [S] with S >= 1 "
+                         "(seed_keys(seed, n_seeds))")
+
+
+def check_point(hp: HyperParams, caller: str = "run_seeds") -> None:
+    """Refuse a HyperParams with any leading (batch) axis: one point of scalars only. A
+    grid is an explicit call whose axes are checked (``grid.run_grid``), never a shape that
+    happens to broadcast (against the envs, say)."""
+    for f in dataclasses.fields(HyperParams):
+        shape = tuple(np.shape(getattr(hp, f.name)))
+        if shape != ():
+            raise ValueError(
+                f"{caller}: HyperParams.{f.name} has shape {shape}; allowed: a scalar (one point). "
+                "For a grid of points, call rnd_dagger_jax.grid.run_grid(session, grid.stack(points), keys)")
+
+
+def round_warnings(i: int, cfg: SessionConfig, hp: HyperParams, m: IterationMetrics) -> list:
+    """Host-side messages for what went wrong in round ``i`` (``m``: its metrics,
+    ``[S]`` leaves, already computed): a quota not filled at the step cap, labels refused
+    as non-finite, labels out of the action space, non-finite observations, measures or
+    evaluation returns. Empty when the round is clean."""
+    out = []
+    n = int(np.shape(m.labels_added)[0])
+    method = cfg.method if cfg.method != ANY else METHODS[int(hp.method)]
+    if i > 0 and method != "bc":
+        t = cfg.samples_per_iteration
+        labels = np.asarray(m.labels_added)
+        short = labels < t
+        if short.any():
+            lo, hi = int(labels[short].min()), int(labels[short].max())
+            got = f"{lo}" if lo == hi else f"{lo}-{hi}"
+            out.append(f"round {i}: {int(short.sum())} of {n} seeds stopped at the step cap "
+                       f"({cfg.step_cap} steps per env, SessionConfig.max_steps_per_iteration) with "
+                       f"{got}/{t} labels")
+    for field, what in (("labels_out_of_bounds", "labels outside the action space "
+                                                 f"{cfg.action_space!r} (the policy cannot reach them)"),
+                        ("nonfinite_obs", "frames with a non-finite observation"),
+                        ("nonfinite_measures", "frames with a non-finite gate measure (the expert drove)"),
+                        ("nonfinite_returns", "evaluation episodes with a non-finite return")):
+        v = np.asarray(getattr(m, field))
+        if v.any():
+            out.append(f"round {i}: {int(v.sum())} {what} ({field}, in {int((v > 0).sum())} of {n} seeds)")
+    return out
 
 
 def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
@@ -316,22 +398,49 @@ def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
               state: Any = None, start_iteration: int = 0):
     """All seeds vmapped in one compiled init and one compiled iteration (donated state).
 
-    The host loop between iterations only calls ``callback(i, state, metrics)`` (progress
-    bars, checkpoints). Pass ``state``/``start_iteration`` to resume. Returns the final state
-    and the list of per-iteration metrics (``[n_seeds]`` leaves).
+    ``hp`` is one point (scalar leaves; a grid is ``grid.run_grid``), checked with the
+    session's method; ``keys`` is ``[S]`` typed keys (``seed_keys``). The host loop between
+    iterations only calls ``callback(i, state, metrics)`` (progress bars, checkpoints) and
+    warns (``warnings.warn``, one message per problem: ``round_warnings``) when a round fell
+    short of its quota at the step cap, refused labels, or saw non-finite values. Pass
+    ``state``/``start_iteration`` to resume. Returns the final state and the list of
+    per-iteration metrics (``[n_seeds]`` leaves).
     """
+    cfg = session.cfg
+    check_point(hp)
+    check_keys(keys)
+    validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
+    validate_triggers(hp, cfg.method, cfg.zero_factor)
+    hp = strong(hp)
     init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
     step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)), donate_argnums=(1,))
     history = []
+    rejected = 0
+
+    def report(i, m):
+        nonlocal rejected
+        msgs = round_warnings(i, cfg, hp, m)
+        total = int(np.asarray(m.rejected_nonfinite).sum())  # cumulative over the session
+        if total > rejected:
+            msgs.append(f"round {i}: {total - rejected} labels refused as non-finite (NaN/inf "
+                        "observation or expert action; rejected_nonfinite)")
+        rejected = total
+        for msg in msgs:
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
     if state is None:
         state, m = init(hp, keys)
         history.append(m)
+        report(0, m)
         if callback is not None:
             callback(0, state, m)
         start_iteration = 0
-    for i in range(start_iteration, session.cfg.n_iterations):
+    else:
+        rejected = int(np.asarray(state.counters.rejected_nonfinite).sum())
+    for i in range(start_iteration, cfg.n_iterations):
         state, m = step(hp, state)
         history.append(m)
+        report(i + 1, m)
         if callback is not None:
             callback(i + 1, state, m)
     return state, history
