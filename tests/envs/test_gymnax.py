@@ -69,7 +69,8 @@ def test_episodes_end_at_the_time_limit():
     assert np.flatnonzero(np.asarray(done)).tolist() == [24, 25, 26]  # from step 25 on
     assert np.asarray(time)[-1] == 27  # no reset inside the adapter
     # gymnax's reset has weak-typed leaves (Python scalars); the adapter's are strong
-    _, raw = pendulum().__dict__["_env"].reset(jax.random.key(0), pendulum().__dict__["_params"])
+    raw_env, params = gymnax.make("Pendulum-v1")
+    _, raw = raw_env.reset(jax.random.key(0), params)
     assert raw.time.weak_type and raw.last_u.weak_type
     leaves = jax.tree.leaves(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 2)))
     assert not any(getattr(x, "weak_type", False) for x in leaves)
