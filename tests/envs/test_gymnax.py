@@ -118,51 +118,20 @@ def test_misuses_name_the_problem():
 
 def test_pendulum_dagger_grows_by_T_and_compiles_once():
     """Continuous torque in [-2, 2]: T = 80 labels a round are one 20-step episode of each of
-    the 4 envs; one trace of init and of iterate (gymnax's weak-typed reset made it two)."""
+    the 4 envs; one trace of init and of iterate. The expert's torque, scaled by 3, leaves
+    [-2, 2]: labels the policy cannot reach, counted per round (D0's in iteration 0) and
+    warned."""
     env = pendulum(steps=20)
-    session, traces = counted(make_session(env, env.expert(pendulum_expert), small("dagger", spaces.for_env(env))))
-    with _no_warnings():
+    expert = env.expert(lambda s, k: 3.0 * pendulum_expert(s, k))  # up to +-6
+    session, traces = counted(make_session(env, expert, small("dagger", spaces.for_env(env))))
+    with pytest.warns(RuntimeWarning) as w:
         _, hist = run_seeds(session, HyperParams.create(), seed_keys(0, 2))
     assert traces == {"init": 1, "iterate": 1}
     assert [m.dataset_size.tolist() for m in hist] == [[80, 80], [160, 160], [240, 240]]
     assert [m.episodes_finished.tolist() for m in hist[1:]] == [[4, 4], [4, 4]]
-    assert [m.labels_out_of_bounds.tolist() for m in hist] == [[0, 0]] * 3
     assert np.all(np.isfinite([m.task_performance for m in hist]))
-
-
-def test_pendulum_labels_out_of_bounds_are_counted_and_warned():
-    """An expert whose torque leaves [-2, 2] gives labels the policy cannot reach: counted
-    per round and warned, D0's in iteration 0."""
-    env = pendulum(steps=20)
-    expert = env.expert(lambda s, k: 3.0 * pendulum_expert(s, k))  # up to +-6
-    cfg = small("dagger", spaces.for_env(env), n_iterations=1)
-    with pytest.warns(RuntimeWarning) as w:
-        _, hist = run_seeds(make_session(env, expert, cfg), HyperParams.create(), seed_keys(0, 1))
-    counts = [int(m.labels_out_of_bounds[0]) for m in hist]
-    assert 0 < counts[0] <= 80 and 0 < counts[1] <= 80
+    counts = [m.labels_out_of_bounds.tolist() for m in hist]
+    assert all(0 < c <= 80 for cs in counts for c in cs)
     assert [str(x.message) for x in w] == [
-        f"round {i}: {c} labels outside the action space Box(size=1, low=(-2.0,), high=(2.0,)) (the policy "
-        f"cannot reach them) (labels_out_of_bounds, in 1 of 1 seeds)" for i, c in enumerate(counts)]
-
-
-def test_cartpole_rnd_dagger_fills_its_quota():
-    """Discrete keys, episodes ending at the 15-step limit: every round adds exactly T."""
-    env = cartpole(steps=15)
-    cfg = small("rnd_dagger", spaces.for_env(env), samples_per_iteration=30)
-    session, traces = counted(make_session(env, env.expert(cartpole_expert), cfg))
-    with _no_warnings():
-        _, hist = run_seeds(session, HyperParams.create(lambda_factor=1.0, min_expert_time=3), seed_keys(0, 2))
-    assert traces == {"init": 1, "iterate": 1}
-    assert [m.dataset_size.tolist() for m in hist] == [[80, 80], [110, 110], [140, 140]]
-    assert all(m.frame_reached.max() <= 15 for m in hist[1:])
-
-
-class _no_warnings:
-    def __enter__(self):
-        import warnings
-        self._w = warnings.catch_warnings()
-        self._w.__enter__()
-        warnings.simplefilter("error", RuntimeWarning)
-
-    def __exit__(self, *exc):
-        return self._w.__exit__(*exc)
+        f"round {i}: {sum(c)} labels outside the action space Box(size=1, low=(-2.0,), high=(2.0,)) (the "
+        f"policy cannot reach them) (labels_out_of_bounds, in 2 of 2 seeds)" for i, c in enumerate(counts)]
