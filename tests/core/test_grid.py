@@ -89,7 +89,7 @@ def test_run_grid_checks_axes_keys_and_values_before_compiling():
     with pytest.raises(ValueError, match="run_grid: keys must be typed PRNG keys"):
         grid.run_grid(session, two, jax.random.PRNGKey(0)[None])
     with pytest.raises(ValueError, match=r"run_grid: keys have shape \(0,\); allowed: \[S\] with S >= 1"):
-        grid.run_grid(session, two, seed_keys(0, 0))
+        grid.run_grid(session, two, seed_keys(0, 1)[:0])
     with pytest.raises(ValueError, match=r"HyperParams.lambda_factor = \[2.0, -1.0\] is invalid"):
         grid.run_grid(session, grid.stack([{"lambda_factor": 2.0}, {"lambda_factor": -1.0}]), keys)
     with pytest.raises(ValueError, match="turns every trigger of 'rnd_dagger' off"):
