@@ -407,11 +407,13 @@ def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
     per-iteration metrics (``[n_seeds]`` leaves).
     """
     cfg = session.cfg
-    check_point(hp)
     check_keys(keys)
-    validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
-    validate_triggers(hp, cfg.method, cfg.zero_factor)
-    hp = strong(hp)
+    checked = isinstance(hp, HyperParams) and isinstance(cfg, SessionConfig)  # else a duck-typed session
+    if checked:
+        check_point(hp)
+        validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
+        validate_triggers(hp, cfg.method, cfg.zero_factor)
+        hp = strong(hp)
     init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
     step = jax.jit(jax.vmap(session.iterate, in_axes=(None, 0)), donate_argnums=(1,))
     history = []
@@ -419,6 +421,8 @@ def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
 
     def report(i, m):
         nonlocal rejected
+        if not (checked and isinstance(m, IterationMetrics)):
+            return
         msgs = round_warnings(i, cfg, hp, m)
         total = int(np.asarray(m.rejected_nonfinite).sum())  # cumulative over the session
         if total > rejected:
@@ -435,7 +439,7 @@ def run_seeds(session: Session, hp: HyperParams, keys: jax.Array,
         if callback is not None:
             callback(0, state, m)
         start_iteration = 0
-    else:
+    elif isinstance(state, SessionState):
         rejected = int(np.asarray(state.counters.rejected_nonfinite).sum())
     for i in range(start_iteration, cfg.n_iterations):
         state, m = step(hp, state)
