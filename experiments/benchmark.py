@@ -42,7 +42,8 @@ SCHEMA_FIELDS = ("dataset_size", "task_performance", "context_switches", "expert
                  "total_expert_time")
 EXTRA_FIELDS = ("watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps",
                 "labels_added", "round_frames", "episodes_started", "episodes_finished",
-                "frame_reached", "alarm_frames", "nonfinite_measures", "nonfinite_returns")
+                "frame_reached", "alarm_frames", "nonfinite_measures", "nonfinite_returns",
+                "nonfinite_obs", "labels_out_of_bounds")
 
 
 class BadInput(Exception):

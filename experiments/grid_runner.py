@@ -31,7 +31,7 @@ from experiments import grids, presets
 
 CURVE_FIELDS = ("task_performance", "dataset_size", "context_switches", "expert_frames",
                 "total_expert_time", "labels_added", "alarm_frames", "nonfinite_measures",
-                "nonfinite_returns")
+                "nonfinite_returns", "nonfinite_obs", "labels_out_of_bounds")
 # a hook the tests use to interrupt a run after a chunk (None: never)
 after_chunk: Optional[Callable[[str], None]] = None
 

@@ -129,10 +129,12 @@ def protocol_markdown(results, envs, methods) -> list:
             rate = " / ".join(f"{100 * a:.0f}" for a in alarm.mean(1)) if m != "dagger" else "-"
             bad_m = int(_rounds(r, "nonfinite_measures").sum())
             bad_r = int(sum(sum(it.get("nonfinite_returns", [0])) for it in r["iterations"]))
+            bad_o = int(sum(sum(it.get("nonfinite_obs", [0])) for it in r["iterations"]))
+            oob = int(sum(sum(it.get("labels_out_of_bounds", [0])) for it in r["iterations"]))
             rows.append(
                 f"| {env} | {presets.METHOD_NAMES[m]} | {quota} | {int(labels.min())} | {short_rounds(r)} "
                 f"| {_rounds(r, 'episodes_finished').mean():.1f} | {_rounds(r, 'frame_reached').mean():.0f} "
-                f"| {frames.mean():.0f} | {rate} | {bad_m} | {bad_r} |")
+                f"| {frames.mean():.0f} | {rate} | {bad_m} | {bad_r} | {bad_o} | {oob} |")
     if not rows:
         return []
     n_seeds = next(iter(results.values()))["seeds"]
@@ -141,10 +143,12 @@ def protocol_markdown(results, envs, methods) -> list:
             f"(per seed; means over the rounds and {n_seeds} seeds). *short*: (round, seed) pairs that hit the "
             "step cap before T; *alarm %*: frames on which the method's trigger fired, per round; "
             "*non-finite*: frames whose gate measure was NaN/inf (the expert drove them) and "
-            "evaluation episodes whose return was not finite.", "",
+            "evaluation episodes whose return was not finite, frames whose observation was not "
+            "finite; *out of bounds*: expert labels outside the action space (D0's included).", "",
             "| env | method | T | fewest labels in a round | short | episodes finished / round "
-            "| furthest frame / round | frames / round | alarm % per round | non-finite measures | non-finite returns |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"] + rows
+            "| furthest frame / round | frames / round | alarm % per round | non-finite measures | non-finite returns "
+            "| non-finite observations | labels out of bounds |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"] + rows
 
 
 def _at_size(result: dict, field: str, size: float) -> np.ndarray:

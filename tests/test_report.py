@@ -13,7 +13,8 @@ def result(method, sizes, labels, perf, quota=40, frames=None, switches=None):
         if i:
             row.update(labels_added=labels[i - 1], round_frames=frames[i - 1] if frames else [80, 80],
                        episodes_finished=[2, 2], frame_reached=[40, 40], alarm_frames=[20, 40],
-                       nonfinite_measures=[0, 1], nonfinite_returns=[0, 0])
+                       nonfinite_measures=[0, 1], nonfinite_returns=[0, 0], nonfinite_obs=[1, 0],
+                       labels_out_of_bounds=[0, 3])
         its.append(row)
     return {"env": "pointreach", "method": method, "seeds": 2, "device": "cpu", "jax_version": "x",
             "config": {"samples_per_iteration": quota}, "iterations": its}
@@ -29,8 +30,9 @@ def test_short_quota_is_marked_and_sets_no_equal_size():
     table = report.table_markdown(results, "tiny")
     assert "| BC | 0.100 ± 0.000 |" in table  # BC collects nothing: no quota to fall short of
     assert "| Lazy-DAgger | <u>0.400 ± 0.000</u> † |" in table
-    assert "| pointreach | Lazy-DAgger | 40 | 10 | 2 | 2.0 | 40 | 80 | 38 / 38 | 2 | 0 |" in table
-    assert "| pointreach | RND-DAgger | 40 | 40 | 0 | 2.0 | 40 | 80 | 38 / 38 | 2 | 0 |" in table
+    # 2 rounds x (non-finite observations 1 + 0, labels out of bounds 0 + 3)
+    assert "| pointreach | Lazy-DAgger | 40 | 10 | 2 | 2.0 | 40 | 80 | 38 / 38 | 2 | 0 | 2 | 6 |" in table
+    assert "| pointreach | RND-DAgger | 40 | 40 | 0 | 2.0 | 40 | 80 | 38 / 38 | 2 | 0 | 2 | 6 |" in table
     # the full method sets the size (100); the short one reached 40 in its worst seed
     assert "**pointreach** at dataset size 100:" in table
     assert "| RND-DAgger | 0.600 ± 0.100 | 5 ± 1 | 80 ± 0 |" in table
