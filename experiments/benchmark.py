@@ -384,6 +384,7 @@ class Program:
             self.folder / ("checkpoint_" + "+".join(self.lanes)),
             {**run, "env": env_name, "session_methods": self.lanes, "configs": self.configs})
         self.seeds = SeedAxis(args.devices, args.seeds)  # [methods, seeds, ...]: seeds on the devices
+        self.warnings = {}
         self.hp_in = self.seeds.place_hp(self.hp)
         self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds, first=args.seed))
         self.compile_s = None
@@ -449,7 +450,20 @@ class Program:
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
                 "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "compiler_options": compiler_options(self.args.compiler_options),
-                "iterations": iterations}
+                "warnings": self.warnings.get(method, []), "iterations": iterations}
+
+    def report_round(self, i: int, m) -> None:
+        """Print what went wrong in round ``i`` per lane (``session.round_warnings``: a quota
+        short at the step cap, labels refused or out of bounds, non-finite values) and keep
+        it for the lane's metrics.json (``warnings``); a resumed run reports its own rounds."""
+        import jax
+        from tqdm import tqdm
+        from rnd_dagger_jax.session import round_warnings
+        for j, method in enumerate(self.lanes):
+            lane = lambda tree: jax.tree.map(lambda x: x[j], tree)
+            for msg in round_warnings(i, self.cfg, lane(self.hp), lane(m)):
+                tqdm.write(f"{self.env_name}/{method}: {msg}")
+                self.warnings.setdefault(method, []).append(msg)
 
     def write(self, method: str, res: dict) -> dict:
         self.finals[method].parent.mkdir(parents=True, exist_ok=True)
@@ -484,6 +498,7 @@ class Program:
                 if self.bc_from:
                     self.write_bc(state, m, t0)
                 iterations = [to_lists_per_method(seeds.unpad(m), lanes)]
+                self.report_round(0, seeds.unpad(m))
                 start = 0
                 ckpt.save(0, seeds.unpad(state), iterations)
             else:
@@ -495,6 +510,7 @@ class Program:
                     save_traces(self.trace, self.hp, state, lanes, self.folder, cfg)
                 state, m = self.step(self.hp_in, state)
                 iterations.append(to_lists_per_method(seeds.unpad(m), lanes))
+                self.report_round(i + 1, seeds.unpad(m))
                 ckpt.save(i + 1, seeds.unpad(state), iterations)
                 bar.update(1)
         finally:

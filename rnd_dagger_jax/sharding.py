@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import warnings
 from typing import Any, Callable, Optional, Sequence, Tuple, Union
 
 import jax
@@ -279,6 +280,16 @@ def sharded_run_seeds(session, hp, keys, mesh: Mesh,
     from a returned state, padded or not. In a multi-process run every process calls this
     with the same arguments.
     """
+    from rnd_dagger_jax import session as session_lib
+    from rnd_dagger_jax.config import ANY, HyperParams, SessionConfig, validate_hyperparams, validate_triggers
+    session_lib.check_keys(keys, "sharded_run_seeds")
+    cfg = session.cfg
+    checked = isinstance(hp, HyperParams) and isinstance(cfg, SessionConfig)  # else a duck-typed session
+    if checked:  # as run_seeds checks: one point (hp_axis None) or one entry per seed
+        if hp_axis is None:
+            session_lib.check_point(hp, "sharded_run_seeds")
+        validate_hyperparams(hp, any_method=cfg.method == ANY, any_methods=cfg.any_methods)
+        validate_triggers(hp, cfg.method, cfg.zero_factor)
     shards = n_shards(mesh)
     keys, n_real = pad_axis(keys, shards)
     if hp_axis is None:
@@ -307,6 +318,9 @@ def sharded_run_seeds(session, hp, keys, mesh: Mesh,
     for i in range(start_iteration, session.cfg.n_iterations):
         state, m = step(hp_placed, state)
         history.append(unpad_axis(fetch(m), n_real))
+        if checked and hp_axis is None:  # the same round warnings as run_seeds
+            for msg in session_lib.round_warnings(i + 1, cfg, hp, history[-1]):
+                warnings.warn(msg, RuntimeWarning, stacklevel=2)
         if callback is not None:
             callback(i + 1, state, history[-1])
     if unpad_state:

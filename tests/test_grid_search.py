@@ -159,3 +159,24 @@ def test_zero_factor_points_are_listed_as_skipped(tmp_path):
     literal = grid_search.parse_args(["--env", "pointreach", "--method", "lazy_dagger", "--grid", "small",
                                       "--preset", "tiny", "--zero-factors", "literal", "--out", str(tmp_path / "y")])
     assert grid_runner.MethodGrid("pointreach", "lazy_dagger", literal).skipped == []
+
+
+def test_a_round_short_of_its_quota_is_printed_and_recorded(tmp_path, capsys):
+    # a threshold factor so high that RND-DAgger never hands over: no label in any round
+    choices = {"pointreach": {"tiny": {"rnd_dagger": {
+        "values": {"lambda_factor": 1e6}, "grid": "hand-made", "source": "this test",
+        "selection_seeds": [1000, 1001], "zero_factors": "off", "threshold_rows": "heldout"}}}}
+    (tmp_path / "c.json").write_text(json.dumps(choices))
+    out = tmp_path / "b"
+    assert benchmark.main(["--envs", "pointreach", "--methods", "rnd_dagger", "--preset", "tiny", "--seeds", "2",
+                           "--choices", str(tmp_path / "c.json"), "--out", str(out)]) == 0
+    m = json.loads((out / "pointreach" / "rnd_dagger" / "metrics.json").read_text())
+    cap = m["config"]["max_steps_per_iteration"] or 100 * -(-m["config"]["samples_per_iteration"] // m["config"]["n_envs"])
+    want = [f"round {i}: 2 of 2 seeds stopped at the step cap ({cap} steps per env, "
+            f"SessionConfig.max_steps_per_iteration) with 0/{m['config']['samples_per_iteration']} labels"
+            for i in (1, 2)]
+    assert m["warnings"] == want
+    printed = capsys.readouterr().out
+    for w in want:
+        assert f"pointreach/rnd_dagger: {w}" in printed
+    assert [it["labels_added"] for it in m["iterations"][1:]] == [[0, 0], [0, 0]]
