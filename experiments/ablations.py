@@ -191,9 +191,7 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     import jax
     from experiments.benchmark import TRACE_LOCK, compiler_options, device_name
-    grid_runner.enable_cache()
-    args.out.mkdir(parents=True, exist_ok=True)
-    grid_runner.write_json(args.out / "grid_run.json", run)
+    grid_runner.start_run(args, run)
     print(f"ablations: preset {args.preset}, envs {','.join(args.envs)}, seeds {args.seed}.."
           f"{args.seed + args.seeds - 1}; jax {jax.__version__} on {device_name()}; out {args.out}", flush=True)
     t0 = time.perf_counter()

@@ -284,6 +284,14 @@ def enable_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def start_run(args, run: dict) -> None:
+    """What a grid-like command does once its input is checked: the persistent compilation
+    cache, the output folder and its run descriptor (what ``--resume`` compares)."""
+    enable_cache()
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "grid_run.json", run)
+
+
 def device_memory() -> int:
     """Bytes of the first device's memory (the host's RAM on a CPU)."""
     import jax

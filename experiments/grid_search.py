@@ -155,9 +155,7 @@ def main(argv=None) -> int:
 
     import jax
     from experiments.benchmark import TRACE_LOCK, compiler_options, device_name
-    grid_runner.enable_cache()
-    args.out.mkdir(parents=True, exist_ok=True)
-    grid_runner.write_json(args.out / "grid_run.json", run)
+    grid_runner.start_run(args, run)
     n_points = sum(len(mg.points) for mg in method_grids)
     n_combos = sum(len(mg.combinations) for mg in method_grids)
     print(f"grid_search: {args.grid} grid, preset {args.preset}, {n_points} points x {args.seeds} seeds "
