@@ -109,9 +109,10 @@ def parse_args(argv=None):
 def parse_axes(items) -> dict:
     """``["lambda_factor=2,3", ...]`` -> ``{"lambda_factor": [2.0, 3.0]}`` (ints for int fields)."""
     import dataclasses
-    from rnd_dagger_jax import HyperParams, SessionConfig, grid
+    from rnd_dagger_jax import SessionConfig, grid
+    from rnd_dagger_jax.config import INT_FIELDS
     kinds = {f.name: f.type for f in dataclasses.fields(SessionConfig)}
-    ints = {"min_expert_time", "hg_reaction_delay", "hg_trend_horizon"}
+    ints = set(INT_FIELDS)
     out = {}
     for item in items:
         name, sep, values = item.partition("=")

@@ -130,11 +130,8 @@ def check_grid(hp_grid: HyperParams, keys: jax.Array) -> int:
         sizes[f] = shape[0]
     if len(set(sizes.values())) != 1:
         raise ValueError(f"run_grid: HyperParams fields have different grid sizes {sizes}; allowed: one size P")
-    if not (hasattr(keys, "dtype") and jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)):
-        raise ValueError("run_grid: keys must be typed PRNG keys (jax.random.key / seed_keys), got "
-                         f"dtype {getattr(keys, 'dtype', type(keys).__name__)}")
-    if keys.ndim != 1 or keys.shape[0] == 0:
-        raise ValueError(f"run_grid: keys have shape {tuple(keys.shape)}; allowed: [S] with S >= 1 (seed_keys)")
+    from rnd_dagger_jax.session import check_keys
+    check_keys(keys, "run_grid")
     return next(iter(sizes.values()))
 
 
