@@ -157,6 +157,11 @@ def load_choices(args):
         for m in args.methods:
             values, _ = presets.grid_choice(choices, e, m, args.preset, args.overrides)
             if not values:
+                c = choices.get(e, {}).get(args.preset, {}).get(m)
+                if c:  # chosen under other threshold readings: said, not silently dropped
+                    print(f"note: {path}'s choice for {e}/{m} was made under --zero-factors "
+                          f"{c.get('zero_factors')} --threshold-rows {c.get('threshold_rows')}; this run "
+                          "uses Table 4's values for it", file=sys.stderr)
                 continue
             used = sorted(ours & set(choices[e][args.preset][m]["selection_seeds"]))
             if used:
