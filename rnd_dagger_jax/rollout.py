@@ -173,35 +173,47 @@ class Rollout:
             return 0
         return (self.cfg.history_length + 1) * obs_dim
 
-    # --- one frame ----------------------------------------------------------------------
-    def gated_step(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, reset_pool):
-        """One frame of the B envs. Returns ``(carry, frame, counter increments)``."""
-        state = carry.env_state
-        obs = state.obs  # [B, d]
+    # --- one frame ---------------------------------------------------------------------
+    def decide(self, method: str, hp, learner: Learner, beta, gate: gates.GateState,
+               history: jax.Array, obs: jax.Array, a_exp: jax.Array, risk: jax.Array, key: jax.Array):
+        """Who drives this frame, for ``B`` envs: the learner's action, the measures the
+        method reads (RND error on the historic window ``history [B, H+1, d]``, discrepancy
+        and doubt against the expert's ``a_exp [B, a]``, the ``risk [B]``), and the method's
+        gate. Returns ``(gate, expert_drives [B], measures, a_pi [B, a])``. The vectorised
+        rollout (``gated_step``) and the host-side gate (``host_gate.HostGate``) both call
+        this: one decision code for both."""
         n = obs.shape[0]
-        key, k_exp, k_gate = jax.random.split(carry.key, 3)
-
         means = bc.member_means(self.policy_net, self.space, learner.policy_params,
                                 normalize.normalize(learner.stats, obs))  # [N, B, a]
         mean = self.policy_mean(means, method, hp)
         a_pi = self.space.act(mean)
-        a_exp = self._expert(state, jax.random.split(k_exp, n))  # [B, a]
-
-        window = rnd.history_flat(carry.history)  # [B, (H+1) d]
         if gates.computes_rnd(self.cfg):
             rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
-                                  rnd.features(rnd.input_spec(self.cfg), learner.stats, window))
+                                  rnd.features(rnd.input_spec(self.cfg), learner.stats,
+                                               rnd.history_flat(history)))
         else:
             rnd_error = jnp.zeros((n,), jnp.float32)
-        risk = state.info.get("risk", jnp.zeros((n,), jnp.float32)) if method in ("hg_dagger", ANY) \
-            else jnp.zeros((n,), jnp.float32)
         measures = gates.Measures(
             rnd_error=rnd_error,
             discrepancy=spaces.discrepancy(a_exp, mean),
             doubt=spaces.doubt(means),
             risk=risk.astype(jnp.float32),
         )
-        gate, expert = gates.apply_gate(method, carry.gate, measures, learner.thresholds, hp, beta, k_gate)
+        gate, expert = gates.apply_gate(method, gate, measures, learner.thresholds, hp, beta, key)
+        return gate, expert, measures, a_pi
+
+    def gated_step(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, reset_pool):
+        """One frame of the B envs. Returns ``(carry, frame, counter increments)``."""
+        state = carry.env_state
+        obs = state.obs  # [B, d]
+        n = obs.shape[0]
+        key, k_exp, k_gate = jax.random.split(carry.key, 3)
+        a_exp = self._expert(state, jax.random.split(k_exp, n))  # [B, a]
+        window = rnd.history_flat(carry.history)  # [B, (H+1) d]
+        risk = state.info.get("risk", jnp.zeros((n,), jnp.float32)) if method in ("hg_dagger", ANY) \
+            else jnp.zeros((n,), jnp.float32)
+        gate, expert, measures, a_pi = self.decide(method, hp, learner, beta, carry.gate,
+                                                   carry.history, obs, a_exp, risk, k_gate)
         alarm, nonfinite = gate.alarm, gate.nonfinite
 
         action = jnp.where(expert[:, None], a_exp, a_pi)

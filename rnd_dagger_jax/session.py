@@ -79,6 +79,16 @@ class IterationMetrics:
     thresholds: thresholds.Thresholds
 
 
+class LearnerParts(NamedTuple):
+    """What a learner is before any data: what ``learn`` fits (fields of ``SessionState``)."""
+
+    policy: bc.TrainState
+    rnd: rnd.RNDState
+    stats: normalize.ObsStats
+    thresholds: thresholds.Thresholds
+    buffer: buffer_lib.Buffer
+
+
 class Session(NamedTuple):
     cfg: SessionConfig
     init: Callable
@@ -88,6 +98,8 @@ class Session(NamedTuple):
     trace: Callable
     rollout: Rollout
     bc_row: Callable
+    learn: Callable  # (hp, state, key, first=False) -> (state, bc_loss, rnd_loss)
+    new_learner: Callable  # (hp, k_policy, k_rnd) -> LearnerParts before any data
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -198,9 +210,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         m = lambda v: thresholds.masked_mean(v, valid)
         return thresholds.DatasetMeans(rnd_error=m(err), discrepancy=m(disc), doubt=m(doubt))
 
-    def learn(hp: HyperParams, s: SessionState, key: jax.Array, first: bool = False):
+    def learn(hp: HyperParams, s, key: jax.Array, first: bool = False):
         """Aggregated D -> observation statistics, BC, RND predictor, thresholds.
-        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps."""
+        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps.
+        ``s`` is any state with ``LearnerParts``' fields (a ``SessionState``, the host-side
+        gate's ``HostState``); returns ``(s with them refitted, bc loss, rnd loss)``."""
         bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
         rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
@@ -237,17 +251,24 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
         )
 
-    def init(hp: HyperParams, key: jax.Array):
-        k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
+    def new_learner(hp: HyperParams, k_policy: jax.Array, k_rnd: jax.Array) -> LearnerParts:
+        """The learner before any data: fresh policy members and RND, identity statistics,
+        zero thresholds, an empty buffer of ``cfg.buffer_capacity`` rows."""
         zero = jnp.zeros((), jnp.float32)
-        s = SessionState(
-            iteration=jnp.zeros((), jnp.int32),
-            key=key,
-            policy=bc.init_members(policy_net, k_pol, obs_dim, cfg.n_members, hp.bc_lr),
+        return LearnerParts(
+            policy=bc.init_members(policy_net, k_policy, obs_dim, cfg.n_members, hp.bc_lr),
             rnd=rnd.init(rnd_target, rnd_predictor, k_rnd, rnd_in, hp.rnd_lr),
             stats=normalize.identity_stats(obs_dim),
             thresholds=thresholds.Thresholds(zero, zero, zero, zero, zero),
             buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
+        )
+
+    def init(hp: HyperParams, key: jax.Array):
+        k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
+        s = SessionState(
+            iteration=jnp.zeros((), jnp.int32),
+            key=key,
+            **new_learner(hp, k_pol, k_rnd)._asdict(),
             carry=ro.init_carry(k_carry, first_episode=1 << 24),  # D0's episodes come first
             counters=Counters.zeros(),
         )
@@ -321,7 +342,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
-    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row)
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner)
 
 
 def select_tree(pred, on_true, on_false):
