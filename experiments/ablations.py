@@ -18,7 +18,7 @@ choice for this env and preset where there is one, Table 4's otherwise; the tabl
   (``zero_factor = "literal"``: a factor of 0 is a threshold of 0).
 
 All variants of one method and static shape run in one compiled program (points x seeds,
-``experiments/grid_runner.py``), each finished chunk kept for ``--resume``. Output:
+``experiments/runner/grid_runner.py``), each finished chunk kept for ``--resume``. Output:
 ``OUT/<env>/<method>/grid.json`` (every row's curves), ``OUT/<env>_ablations.md`` and
 ``OUT/<env>_ablations.png`` (task performance and context switches against dataset size).
 """
@@ -53,7 +53,7 @@ PAPER = {
 
 
 def parse_args(argv=None):
-    from experiments import presets
+    from experiments.runner import presets
     from experiments.grid_search import DEFAULT_CHOICES
     p = argparse.ArgumentParser(prog="python -m experiments.ablations", description=__doc__.split("\n")[0])
     p.add_argument("--env", default=",".join(presets.ENVS))
@@ -110,7 +110,7 @@ def parse_args(argv=None):
 
 def rows(env: str, args) -> Dict[str, List[Tuple[str, dict]]]:
     """method -> [(row label, point values)], the point on top of the method's chosen values."""
-    from experiments import presets
+    from experiments.runner import presets
     ch = args.choices_data
     st, dy = presets.method_settings(env, "rnd_dagger", args.preset, args.overrides, ch)
     hidden, layers, hist, w = st["rnd_hidden"], st["rnd_layers"], st["history_length"], dy["min_expert_time"]
@@ -132,7 +132,8 @@ def rows(env: str, args) -> Dict[str, List[Tuple[str, dict]]]:
 
 
 def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], args) -> str:
-    from experiments import presets, report
+    from experiments.runner import presets
+    from experiments import report
     lines = [f"# Ablations on {env} ({args.preset} preset, seeds {args.seed}-{args.seed + args.seeds - 1}, "
              "mean ± std at the last iteration)", "",
              "| row | task performance | context switches | total expert time | dataset size | short rounds | "
@@ -176,7 +177,7 @@ def plot(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], path:
 
 
 def main(argv=None) -> int:
-    from experiments import grid_runner
+    from experiments.runner import grid_runner
     from experiments.grid_search import check_out
     try:
         args = parse_args(argv)

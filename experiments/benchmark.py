@@ -51,7 +51,7 @@ class BadInput(Exception):
 
 
 def parse_args(argv=None, gpu_present: Optional[bool] = None):
-    from experiments import presets
+    from experiments.runner import presets
 
     p = argparse.ArgumentParser(prog="python -m experiments.benchmark", description=__doc__.split("\n")[0])
     p.add_argument("--envs", default=",".join(presets.ENVS))
@@ -138,7 +138,7 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
 def load_choices(args):
     """The grid's choices file (parsed) and the choices this run applies,
     ``{env: {method: values}}``; refuses a choice made on any of this run's seeds."""
-    from experiments import presets
+    from experiments.runner import presets
     if args.defaults not in DEFAULTS:
         raise BadInput(f"--defaults {args.defaults!r}: allowed: {', '.join(DEFAULTS)}")
     if args.defaults == "table4":
@@ -281,7 +281,7 @@ class ExpertRow:
     evaluation. ``compile`` and ``run`` as ``Program``'s."""
 
     def __init__(self, env_name: str, args):
-        from experiments import presets
+        from experiments.runner import presets
         from rnd_dagger_jax import SessionConfig, make_session, seed_keys
 
         self.env_name, self.args, self.methods = env_name, args, ["expert"]
@@ -356,7 +356,7 @@ class Program:
     it, checkpointed after every iteration."""
 
     def __init__(self, env_name: str, methods: list, args, run: dict):
-        from experiments import checkpoint, presets
+        from experiments.runner import checkpoint, presets
         from rnd_dagger_jax import HyperParams, make_session, seed_keys
 
         self.env_name, self.methods, self.args = env_name, methods, args
@@ -634,7 +634,9 @@ def main(argv=None) -> int:
     import jax
     from tqdm import tqdm
 
-    from experiments import checkpoint, presets, report
+    from experiments.runner import checkpoint, presets
+
+    from experiments import report
 
     cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
     jax.config.update("jax_compilation_cache_dir", cache)

@@ -6,9 +6,9 @@
         [--axis NAME=v1,v2,...] [--resume] [--devices N] [--max-lanes N] [--compile-workers N] [--choices PATH]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
 
-The grids are data (``experiments/grids.py``). The points of one combination of static
+The grids are data (``experiments/runner/grids.py``). The points of one combination of static
 values (sizes, history, N) run together x seeds in one compiled program, in chunks that fit
-the device (``experiments/grid_runner.py``); each finished chunk is kept, so ``--resume``
+the device (``experiments/runner/grid_runner.py``); each finished chunk is kept, so ``--resume``
 continues a killed grid, across calls. Selection (``rnd_dagger_jax.grid.select``): the best
 mean final task performance (the paper's criterion) among points that filled every quota,
 ties within one standard error broken by the lower total expert time, on seeds the
@@ -36,7 +36,7 @@ DEFAULT_CHOICES = pathlib.Path(__file__).parent / "grid_choices.json"
 
 
 def parse_args(argv=None):
-    from experiments import grids, presets
+    from experiments.runner import grids, presets
     from rnd_dagger_jax.config import THRESHOLD_ROWS, ZERO_FACTORS
     p = argparse.ArgumentParser(prog="python -m experiments.grid_search", description=__doc__.split("\n")[0])
     p.add_argument("--env", default="racecar")
@@ -146,7 +146,7 @@ def check_out(args, run: dict) -> None:
 def main(argv=None) -> int:
     try:
         args = parse_args(argv)
-        from experiments import grid_runner
+        from experiments.runner import grid_runner
         run = grid_runner.run_descriptor(args)
         check_out(args, run)
         method_grids = [grid_runner.MethodGrid(e, m, args) for e in args.envs for m in args.methods]

@@ -8,7 +8,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from experiments import presets
+from experiments.runner import presets
 
 LOWER_IS_BETTER = {"context_switches": True, "total_expert_time": True, "task_performance": False}
 

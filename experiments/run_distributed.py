@@ -18,7 +18,7 @@ import pathlib
 import sys
 import time
 
-from experiments import presets
+from experiments.runner import presets
 
 ENV_CHOICES = presets.ENVS + presets.TEST_ENVS
 

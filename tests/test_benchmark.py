@@ -6,7 +6,9 @@ import numpy as np
 
 import pytest
 
-from experiments import benchmark, checkpoint
+from experiments import benchmark
+
+from experiments.runner import checkpoint
 
 ARGS = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger", "--seeds", "2", "--preset", "tiny"]
 
@@ -327,7 +329,7 @@ def test_merge_of_one_env_split_over_runs(finished, tmp_path):
     (["--seeds", "0"], "--seeds: 0 not allowed; allowed: an int >= 1"),
 ])
 def test_refit_ablation_refuses_bad_input(argv, message):
-    from experiments import refit_ablation
+    from experiments.tools import refit_ablation
     with pytest.raises(SystemExit) as e:
         refit_ablation.main(argv)
     assert str(e.value) == message
@@ -407,12 +409,12 @@ def test_compiler_options_per_backend_and_choice(monkeypatch):
 
 
 def test_module_hashes_are_the_same_in_threads(capsys):
-    """``experiments.module_hashes``: every executable of the programs (BC's derived row, the
+    """``experiments.tools.module_hashes``: every executable of the programs (BC's derived row, the
     expert row, init, iterate, the map's trace), hashed without compiling; again in 2 threads
     (in this process, whose jaxpr caches the first call filled), the same lines; bad input
     exits 2; ``Lowered.compile`` is given back afterwards."""
     import jax.stages
-    from experiments import module_hashes
+    from experiments.tools import module_hashes
     argv = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger,lazy_dagger", "--seeds", "2",
             "--preset", "tiny"]
     outputs = []

@@ -1,10 +1,10 @@
-"""experiments.first_round_alarms: both threshold readings on the toy env, and bad input."""
+"""experiments.tools.first_round_alarms: both threshold readings on the toy env, and bad input."""
 
 import re
 
 import pytest
 
-from experiments import first_round_alarms
+from experiments.tools import first_round_alarms
 
 
 def test_both_readings_report_a_threshold_and_alarm_rates(capsys):

@@ -1,10 +1,10 @@
-"""experiments.gate_diagnostic: its numbers on hand-made frames, and its bad-input messages."""
+"""experiments.tools.gate_diagnostic: its numbers on hand-made frames, and its bad-input messages."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import gate_diagnostic as gd
+from experiments.tools import gate_diagnostic as gd
 from rnd_dagger_jax import spaces
 
 

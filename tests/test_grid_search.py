@@ -7,7 +7,9 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import benchmark, grid_runner, grid_search
+from experiments import benchmark, grid_search
+
+from experiments.runner import grid_runner
 from rnd_dagger_jax import grid, seed_keys
 
 # RND-DAgger's small grid on the test env: two static combinations (history 0 and 2) of two

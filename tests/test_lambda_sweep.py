@@ -1,10 +1,10 @@
-"""experiments.lambda_sweep: one program over threshold factors, and bad input."""
+"""experiments.tools.lambda_sweep: one program over threshold factors, and bad input."""
 
 import re
 
 import pytest
 
-from experiments import lambda_sweep
+from experiments.tools import lambda_sweep
 
 
 def test_factors_run_in_one_program_and_differ(capsys):

@@ -3,7 +3,7 @@ collection protocol of every preset (whole episodes, a derived step cap)."""
 
 import pytest
 
-from experiments import presets
+from experiments.runner import presets
 
 
 def test_table4_except_the_overrides():

@@ -1,10 +1,10 @@
-"""experiments.profile_iteration: a run on the toy env's tiny preset, and bad input."""
+"""experiments.tools.profile_iteration: a run on the toy env's tiny preset, and bad input."""
 
 import re
 
 import pytest
 
-from experiments import profile_iteration as prof
+from experiments.tools import profile_iteration as prof
 
 
 def test_tiny_run_prints_every_phase(capsys):

@@ -31,7 +31,7 @@ ACTION_SIZE = 6
 
 # MJX Newton solver: 4 iterations, 6 line-search iterations (model default: 4 and 50).
 # Fewer solver iterations are faster but wrong here. 64 envs, 300 steps of random
-# actions (CPU, ``experiments/bench_halfcheetah.py --stability``): with 4/50 and 4/6 alike
+# actions (CPU, ``experiments/tools/bench_halfcheetah.py --stability``): with 4/50 and 4/6 alike
 # the highest torso reached 0.99 m and 25% of the envs flipped; with 2/4, 1.31 m and 34%;
 # with 1/4 (any line search), 27 m, 55%, and one torso spun 57 rad: energy blows up.
 # 4/6 is 3.2x faster than 4/50 on an H100 at batch 4096 (BENCHMARKS.md).

@@ -66,7 +66,7 @@ def test_select_skips_short_quotas_and_nonfinite_points_unless_nothing_else_is_l
 
 
 def _session():
-    from experiments import presets
+    from experiments.runner import presets
     from rnd_dagger_jax import SessionConfig, make_session
     static, _ = presets.method_settings("pointreach", "rnd_dagger", "tiny")
     static.update(n_iterations=1, bc_updates=20, rnd_updates=20, n_eval_episodes=2)

@@ -474,9 +474,9 @@ def test_render_session_writes_a_png(env, expert, tmp_path):
 
 
 def test_the_benchmarks_8x8_maze_and_its_oracle():
-    """The benchmark runs on MAZE_8X8 (experiments.presets.MAZE_LAYOUT): 17 x 17 blocks,
+    """The benchmark runs on MAZE_8X8 (experiments.runner.presets.MAZE_LAYOUT): 17 x 17 blocks,
     connected, and the oracle solves it from the spawn distribution."""
-    from experiments import presets
+    from experiments.runner import presets
 
     walls = layout_lib.parse_layout(layout_lib.LAYOUTS["8x8"])
     assert walls.shape == (17, 17) and presets.MAZE_LAYOUT == "8x8"

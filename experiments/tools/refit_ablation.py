@@ -1,6 +1,6 @@
 """Warm-started fits against refits from scratch, on one env's preset.
 
-    python -m experiments.refit_ablation --env racecar --preset quick --methods dagger,hg_dagger,rnd_dagger
+    python -m experiments.tools.refit_ablation --env racecar --preset quick --methods dagger,hg_dagger,rnd_dagger
 
 The preset's own learner continues from the last fit each round (``bc_from_scratch=False``,
 ``bc_updates`` steps a round). The ablation refits the policy from a fresh init every round
@@ -18,7 +18,7 @@ import time
 import jax
 import numpy as np
 
-from experiments import presets
+from experiments.runner import presets
 from rnd_dagger_jax import make_session, seed_keys
 
 

@@ -1,6 +1,6 @@
 """The session's gated rollout against a raw env step and a plain policy rollout.
 
-    python -m experiments.bench_gated_rollout --env halfcheetah --batches 128,4096 [--frames 128]
+    python -m experiments.tools.bench_gated_rollout --env halfcheetah --batches 128,4096 [--frames 128]
 
 Three loops of the same number of frames at the same batch, each one jitted ``lax.scan``:
 
@@ -20,8 +20,8 @@ import json
 import jax
 import jax.numpy as jnp
 
-from experiments import presets
-from experiments.timing import best_time
+from experiments.runner import presets
+from experiments.runner.timing import best_time
 from rnd_dagger_jax import bc, normalize
 from rnd_dagger_jax.config import HyperParams, SessionConfig
 from rnd_dagger_jax.rollout import Counters, Learner, select

@@ -1,6 +1,6 @@
 """Does RND-DAgger's alarm fire where the learner fails? A check of the OOD measure.
 
-    python -m experiments.gate_diagnostic --env racecar --preset quick --seeds 8
+    python -m experiments.tools.gate_diagnostic --env racecar --preset quick --seeds 8
 
 RND-DAgger asks for the expert only where the RND error on the history window exceeds
 lambda. Its dataset can fix only the failures that such an alarm precedes. This runs the
@@ -34,7 +34,7 @@ The RND input is the preset's unless ``--rnd-floor``, ``--rnd-floor-ratio``, ``-
 or ``--rnd-goal-relative`` set it (``SessionConfig.rnd_*``), e.g. Maze's position, goal,
 rays pooled into 8 and the goal-relative position:
 
-    python -m experiments.gate_diagnostic --env maze --methods rnd_dagger \
+    python -m experiments.tools.gate_diagnostic --env maze --methods rnd_dagger \
         --rnd-groups 0:2,3:5,6:137/8 --rnd-goal-relative on
 """
 
@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import cli, presets
+from experiments.runner import cli, presets
 from rnd_dagger_jax import bc, make_session, normalize, seed_keys, spaces
 from rnd_dagger_jax.config import ANY, METHODS
 from rnd_dagger_jax.session import learner_of

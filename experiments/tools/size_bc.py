@@ -1,6 +1,6 @@
 """BC from an env's initial dataset (the quick preset's D0), for sizing the presets' policy.
 
-    python -m experiments.size_bc --env racecar --grid 128x128:2000:256:1e-3,256x256:4000:256:1e-3
+    python -m experiments.tools.size_bc --env racecar --grid 128x128:2000:256:1e-3,256x256:4000:256:1e-3
 
 Each grid point is ``WIDTHS:STEPS:BATCH:LR``. For each: one compiled ``jit(vmap(init))`` of a
 BC session over ``--seeds`` seeds (D0, the first fit, evaluation), run twice (the second
@@ -16,7 +16,7 @@ import time
 import jax
 import numpy as np
 
-from experiments import presets
+from experiments.runner import presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
 

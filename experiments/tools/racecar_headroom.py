@@ -1,6 +1,6 @@
 """Headroom of RaceCar: does behaviour cloning from a few oracle laps fall short of the oracle?
 
-    python -m experiments.racecar_headroom [--laps 5] [--episodes 256] [--seeds 3] [--steps 4000]
+    python -m experiments.tools.racecar_headroom [--laps 5] [--episodes 256] [--seeds 3] [--steps 4000]
                                            [--picture results/racecar_headroom.png]
 
 A throwaway BC (independent of the library on purpose): an MLP 2 x 256 (ReLU) with one

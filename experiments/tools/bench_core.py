@@ -6,9 +6,9 @@
    (64x64) and the paper-size (256x256) policy.
 2. The gated collection rollout (policy, expert, RND measure, gate, history window, auto-reset,
    buffer writes) against a plain policy rollout of the same number of frames (policy and
-   auto-reset only), with a 256x256 policy (``experiments.bench_gated_rollout``).
+   auto-reset only), with a 256x256 policy (``experiments.tools.bench_gated_rollout``).
 
-    python -m experiments.bench_core [--seeds 8] [--out results/bench_core.json]
+    python -m experiments.tools.bench_core [--seeds 8] [--out results/bench_core.json]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import time
 import jax
 
 from envs.toy import PointReach, make_expert
-from experiments.bench_gated_rollout import best_time as timed, measure
+from experiments.tools.bench_gated_rollout import best_time as timed, measure
 from rnd_dagger_jax import spaces
 from rnd_dagger_jax.config import HyperParams, SessionConfig
 from rnd_dagger_jax.session import make_session, seed_keys

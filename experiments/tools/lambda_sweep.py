@@ -1,6 +1,6 @@
 """RND-DAgger's threshold factor swept in one compiled program (a vmapped grid).
 
-    python -m experiments.lambda_sweep --env racecar --preset quick --factors 2,3,4,6 --seeds 16
+    python -m experiments.tools.lambda_sweep --env racecar --preset quick --factors 2,3,4,6 --seeds 16
 
 lambda = factor x the mean RND error on D (the appendix's rule; Table 4 gives 2.0 on all
 three envs). Every factor runs RND-DAgger with the preset's other settings, all factors
@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import cli, presets
+from experiments.runner import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
 def parse_args(argv):

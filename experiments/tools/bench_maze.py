@@ -11,8 +11,8 @@ warm-up call, best of ``--repeats``:
 * ``reset``: ``Maze.reset`` of the whole batch (a library that auto-resets with
   ``jnp.where`` pays it every step).
 
-    python experiments/bench_maze.py --batches 1 64 1024
-    python experiments/bench_maze.py --batches 1024 16384 131072 --json $OUT/maze.json   # GPU
+    python experiments/tools/bench_maze.py --batches 1 64 1024
+    python experiments/tools/bench_maze.py --batches 1024 16384 131072 --json $OUT/maze.json   # GPU
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.maze import Maze, make_expert
-from experiments.timing import best_time
+from experiments.runner.timing import best_time
 
 
 def bench(env, expert, batch, steps, repeats):

@@ -6,7 +6,7 @@ observations (goal included), BCE on the 4 keys + MSE on the rotation, trained o
 (key pressed when its probability > 0.5). ``--relabel P`` replaces the goal of a fraction P
 of the training samples by a position reached later in the same episode (hindsight).
 
-    python -m experiments.maze_headroom [--layout 12x12|8x8] --episodes 20 50 --eval 256 --seeds 2
+    python -m experiments.tools.maze_headroom [--layout 12x12|8x8] --episodes 20 50 --eval 256 --seeds 2
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Env steps per second of RaceCar (no resets inside the timed scan).
 
-    python -m experiments.bench_racecar [--batches 1,64,1024,16384] [--steps 200] [--repeats 3]
+    python -m experiments.tools.bench_racecar [--batches 1,64,1024,16384] [--steps 200] [--repeats 3]
                                         [--oracle]
 
 Each measurement jits ``lax.scan`` over ``--steps`` vmapped ``env.step`` calls with random key

@@ -1,6 +1,6 @@
 """Is RND-DAgger's first-round alarm rate an artefact of the threshold? One check per reading.
 
-    python -m experiments.first_round_alarms --env halfcheetah --preset paper --seeds 2
+    python -m experiments.tools.first_round_alarms --env halfcheetah --preset paper --seeds 2
 
 For each ``--rows`` reading of the threshold rule (``heldout``: the mean RND error over D's
 held-out slice, the default; ``train``: over the rows the predictor was fitted on, the
@@ -25,7 +25,7 @@ import time
 import jax
 import numpy as np
 
-from experiments import cli, presets
+from experiments.runner import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 from rnd_dagger_jax.config import THRESHOLD_ROWS
 from rnd_dagger_jax.session import learner_of

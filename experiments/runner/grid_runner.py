@@ -27,7 +27,7 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
-from experiments import grids, presets
+from experiments.runner import grids, presets
 
 CURVE_FIELDS = ("task_performance", "dataset_size", "context_switches", "expert_frames",
                 "total_expert_time", "labels_added", "alarm_frames", "nonfinite_measures",

@@ -1,6 +1,6 @@
 """Where one benchmark round's time goes: collection, learning, evaluation.
 
-    python -m experiments.profile_iteration --env racecar --preset quick
+    python -m experiments.tools.profile_iteration --env racecar --preset quick
 
 Builds the benchmark's program for ``--methods`` (one ``method="any"`` session over methods
 and ``--seeds`` seeds, as ``experiments.benchmark`` does), runs ``init``, then times, each
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import cli, presets
+from experiments.runner import cli, presets
 from rnd_dagger_jax import gates, seed_keys
 from rnd_dagger_jax.config import ANY
 from rnd_dagger_jax.session import learner_of

@@ -106,7 +106,7 @@ def _render(module: str, env_factory=None):
 
 
 HG = {"hg_risk_threshold": 1.0, "hg_reaction_delay": 3, "min_expert_time": 10}
-# The human per env, measured with ``python -m experiments.hg_human_probe`` (BENCHMARKS.md,
+# The human per env, measured with ``python -m experiments.tools.hg_human_probe`` (BENCHMARKS.md,
 # "HG-DAgger's simulated human"): the horizon it extrapolates the risk trend over, and the
 # risk above which it gives up (inf: the expert recovers from anything it sees there, or
 # the episode ends first).

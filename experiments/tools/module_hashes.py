@@ -2,7 +2,7 @@
 persistent-cache key, which hashes the module without debug info) is the same from run to
 run, and whether compiling programs in threads changes it (``benchmark.TRACE_LOCK``).
 
-    python -m experiments.module_hashes [--workers N] [benchmark arguments...]
+    python -m experiments.tools.module_hashes [--workers N] [benchmark arguments...]
 
 The programs and expert rows are built as ``experiments.benchmark`` builds them and go
 through their own ``compile`` in ``--workers`` threads (default 1), but nothing is
@@ -52,7 +52,8 @@ def main(argv=None) -> int:
 def _hash_programs(argv, workers: int, lines: list) -> int:
     """Build the benchmark's programs from ``argv`` and put them through ``compile`` in
     ``workers`` threads; print the ``lines`` that the patched ``Lowered.compile`` recorded."""
-    from experiments import benchmark, presets
+    from experiments import benchmark
+    from experiments.runner import presets
 
     with tempfile.TemporaryDirectory() as tmp:
         try:

@@ -1,7 +1,7 @@
 """Where the benchmark's compile time goes: each program's executables (init, iterate, the
 map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
-    python -m experiments.compile_times [--envs maze] [--methods ...] [--preset paper]
+    python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
         [--compile-workers N] [--run] [--json PATH]
 
@@ -27,7 +27,8 @@ import time
 
 
 def main(argv=None) -> int:
-    from experiments import benchmark, presets
+    from experiments import benchmark
+    from experiments.runner import presets
 
     argv = list(sys.argv[1:] if argv is None else argv)
     json_out, run_them = None, "--run" in argv

@@ -1,10 +1,10 @@
 """Raw speed of the MJX HalfCheetah: ``jit(vmap(env.step))`` env steps per second.
 
-    python -m experiments.bench_halfcheetah                       # CPU: batch 64
-    python -m experiments.bench_halfcheetah --batches 128 4096    # GPU
-    python -m experiments.bench_halfcheetah --batches 4096 --solvers 4,50 4,6 1,4
-    python -m experiments.bench_halfcheetah --nested 8x512        # seeds x envs, nested vmap vs flat
-    python -m experiments.bench_halfcheetah --stability 4,50 4,6 2,4 1,4
+    python -m experiments.tools.bench_halfcheetah                       # CPU: batch 64
+    python -m experiments.tools.bench_halfcheetah --batches 128 4096    # GPU
+    python -m experiments.tools.bench_halfcheetah --batches 4096 --solvers 4,50 4,6 1,4
+    python -m experiments.tools.bench_halfcheetah --nested 8x512        # seeds x envs, nested vmap vs flat
+    python -m experiments.tools.bench_halfcheetah --stability 4,50 4,6 2,4 1,4
 
 Each measurement is a jitted ``lax.scan`` of ``--steps`` env steps (an env step is 5
 physics steps) with uniform random actions, timed after one warm-up call; the best of

@@ -1,7 +1,7 @@
 """Calibrating HG-DAgger's simulated human by measurement (BENCHMARKS.md, "HG-DAgger's
 simulated human").
 
-    python -m experiments.hg_human_probe --env halfcheetah --preset quick --seeds 4 \\
+    python -m experiments.tools.hg_human_probe --env halfcheetah --preset quick --seeds 4 \\
         --humans old=3:0:inf,new=3:4:2.0
 
 Seeds 1000, 1001, ... by default (``--seed``): what it calibrates is not chosen on the
@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import cli, presets
+from experiments.runner import cli, presets
 from rnd_dagger_jax import HyperParams, SessionConfig, make_session, seed_keys
 
 HORIZONS = (0, 2, 4, 8, 12)

@@ -1,0 +1,1 @@
+"""One-off measurements and probes: each module says which BENCHMARKS.md section it feeds."""
