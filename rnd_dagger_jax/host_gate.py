@@ -405,12 +405,23 @@ class HostGate:
         self.state, added, rejected = self._record(s, jnp.asarray(a), jnp.int32(self.quota))
         return bool(added)
 
-    def end_episode(self) -> None:
+    def end_episode(self) -> bool:
         """The current episode ended (counted in ``episodes``); the next ``observe`` should
-        pass ``first=True`` (it also restarts the window without this call)."""
-        if not bool(self.state.observed):
+        pass ``first=True`` (it also restarts the window without this call).
+
+        A label the last frame asked for and that was not recorded is dropped (warned, and
+        the call returns True): the frame's episode is over, so it can no longer be
+        recorded, and the gate would otherwise refuse every later frame. A host that loses
+        its expert mid-frame (a socket client that disconnects) closes the episode this way."""
+        s = self.state
+        if not bool(s.observed):
             raise ValueError("end_episode: no frame of an episode has been observed")
-        self.state = self._end_episode(self.state, initial=self.initial)
+        dropped = bool(s.last_label) and not bool(s.last_recorded)
+        self.state = self._end_episode(s, initial=self.initial).replace(last_label=jnp.zeros((), bool))
+        if dropped:
+            warnings.warn("end_episode: the last frame's label was not recorded; it is dropped",
+                          RuntimeWarning, stacklevel=2)
+        return dropped
 
     def end_round(self, task_performance: float = float("nan"), nonfinite_returns: int = 0) -> IterationMetrics:
         """Close the open round: fit the learner on D (statistics, BC, RND predictor,
