@@ -127,7 +127,8 @@ def run(args) -> int:
         res = host_results.result(
             "gym-halfcheetah", args.method, args.preset, args.seed, cfg, hp_kwargs, not_table4, rounds,
             time.perf_counter() - t_start, via=args.via, gym_env=args.gym_env, episode_length=args.episode_length,
-            eval_episodes=args.eval_episodes, max_frames_per_round=max_frames, expert=expert_info, round_info=infos)
+            eval_episodes=args.eval_episodes, max_frames_per_round=max_frames, expert=expert_info,
+            warnings=[w for info in infos for w in info["warnings"]], round_info=infos)
         host_results.write(folder / "metrics.json", res)
 
     def on_round(m, info):

@@ -37,6 +37,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import warnings
 from typing import Any, List, NamedTuple, Optional, Sequence
 
 PROTOCOL = 1
@@ -148,11 +149,16 @@ class GateClient:
         return self.call("end_episode")["dropped_label"]
 
     def end_round(self, task_performance: Optional[float] = None, nonfinite_returns: int = 0) -> dict:
-        """Close the round: the server refits; its metrics (the benchmark's fields)."""
+        """Close the round: the server refits; its metrics (the benchmark's fields). What the
+        server warned of (a round closed short of its quota, ...) is warned here too, as
+        ``HostGate.end_round`` does (``RuntimeWarning``)."""
         fields: dict = {"nonfinite_returns": int(nonfinite_returns)}
         if task_performance is not None and math.isfinite(task_performance):
             fields["task_performance"] = float(task_performance)
-        return self.call("end_round", **fields)["metrics"]
+        reply = self.call("end_round", **fields)
+        for msg in reply.get("warnings", []):
+            warnings.warn(msg, RuntimeWarning, stacklevel=2)
+        return reply["metrics"]
 
     def set_task_performance(self, iteration: int, task_performance: float, nonfinite_returns: int = 0) -> dict:
         """The host's evaluation of the policy fitted at ``iteration`` (after its end_round)."""

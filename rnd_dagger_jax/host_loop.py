@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Callable, List, Optional
 
 import numpy as np
@@ -99,7 +100,8 @@ def run_session(gate, env, expert: Callable, eval_episodes: int, seed: int = 0,
     (fit), evaluate the policy alone, and report its mean return as the round's task
     performance (``set_task_performance`` on a ``GateClient``). Returns each round's metrics
     (the benchmark's fields, ``gate_server.metrics_to_json``); ``on_round(metrics, info)``
-    after each (info: the round's frames and wall times, the evaluation's returns).
+    after each (info: the round's frames and wall times, the evaluation's returns, and what
+    ``end_round`` warned of).
 
     Episode seeds: collection ``seed * 10**6 + round * 10**4 + n``, evaluation the same
     plus ``5 * 10**3`` (fresh episodes every round, never a collection episode's)."""
@@ -110,8 +112,13 @@ def run_session(gate, env, expert: Callable, eval_episodes: int, seed: int = 0,
         base = seed * 10**6 + r * 10**4
         info = collect_round(gate, env, expert, lambda n: base + n, max_frames=max_frames, signal=signal)
         t0 = time.perf_counter()
-        m = _metrics(gate.end_round())
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            m = _metrics(gate.end_round())
         info["fit_s"] = time.perf_counter() - t0
+        info["warnings"] = [str(w.message) for w in caught]
+        for msg in info["warnings"]:  # said, and kept for the results
+            warnings.warn(msg, RuntimeWarning, stacklevel=2)
         t0 = time.perf_counter()
         ev = evaluate(gate.act, eval_env, eval_episodes, lambda n: base + 5 * 10**3 + n)
         info["eval_s"] = time.perf_counter() - t0
