@@ -30,9 +30,26 @@ def rounds(lines):
             for line in lines]
 
 
-def test_readme_has_its_three_examples():
-    assert len(BLOCKS) == 3
-    assert "gymnax.make" in BLOCKS[1] and "brax" in BLOCKS[2]
+def test_readme_has_its_four_examples():
+    assert len(BLOCKS) == 4
+    assert "gymnax.make" in BLOCKS[1] and "brax" in BLOCKS[2] and "HostGate" in BLOCKS[3]
+
+
+def test_readme_host_gate_loop_uses_what_both_gates_have():
+    """The host loop (a Gymnasium session at the quick preset: minutes, so it is not run
+    here; ``tests/test_gym_halfcheetah.py`` runs ``host_loop``, the same loop) compiles, and
+    every attribute it reads of ``gate`` exists on a ``HostGate`` and on a ``GateClient``."""
+    import ast
+
+    from rnd_dagger_jax.gate_client import GateClient
+    from rnd_dagger_jax.host_gate import HostGate
+    tree = ast.parse(BLOCKS[3])
+    compile(tree, "README.md", "exec")
+    used = {n.attr for n in ast.walk(tree)
+            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "gate"}
+    assert used == {"finished", "quota_filled", "observe", "record", "end_episode", "end_round"}
+    for name in used:
+        assert hasattr(HostGate, name) and hasattr(GateClient, name), name
 
 
 def test_readme_example_runs():
