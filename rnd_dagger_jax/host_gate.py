@@ -427,15 +427,19 @@ class HostGate:
         """Close the open round: fit the learner on D (statistics, BC, RND predictor,
         thresholds), and return the round's ``IterationMetrics`` (scalar leaves; the
         benchmark's schema). The first call fits D0 (iteration 0). A round closed before
-        its quota is filled is warned about (``session.round_warnings``), never hidden.
+        its quota is filled (even with no label: D is refitted as it is) is warned about
+        (``session.round_warnings``), never hidden.
         ``task_performance``: the host's evaluation of the policy after the fit, if it has
         one yet (``set_task_performance`` can fill it in later); NaN otherwise."""
         if self.finished:
             raise ValueError(f"end_round: all {self.cfg.n_iterations} rounds are closed")
         initial = self.initial
         s = self.state
-        if int(s.round.labels) == 0:
+        if initial and int(s.round.labels) == 0:
             raise ValueError("end_round: the round has no labels yet; nothing to fit")
+        # a collection round may close with no label (HG-DAgger's human never took over
+        # before the host's frame cap): D is refitted as it is, as the vectorised session
+        # does at its step cap, and the short round is warned about below
         s, bc_loss, rnd_loss = self._learn(self.hp, s, first=initial)
         r = s.round
         if initial:

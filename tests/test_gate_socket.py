@@ -63,6 +63,9 @@ def test_a_session_round_trips_through_the_socket(tmp_path):
     assert (info["initial_size"], info["samples_per_iteration"], info["n_iterations"]) == (N0, T, 2)
     assert client.phase == "initial" and client.quota == N0
 
+    with pytest.raises(GateError, match=r"^end_round: end_round: the round has no labels yet; nothing to fit$"):
+        client.end_round()  # D0 is empty
+
     # a client that leaves with a label pending ends its episode: the next client goes on
     frames = Frames(1)
     drive(client, frames, n=10)
@@ -136,7 +139,11 @@ def test_a_session_round_trips_through_the_socket(tmp_path):
     with GateClient(server.address[1]) as client:
         assert client.refresh() == mid  # as saved (bye then ended the open episode of the old server)
         drive(client, frames)
-        m2 = client.end_round()
+        with pytest.warns(RuntimeWarning) as warned:  # the server's warnings, as HostGate's
+            m2 = client.end_round()
+        assert [str(w.message) for w in warned] == [
+            "round 2: 1 frames with a non-finite observation (nonfinite_obs, in 1 of 1 seeds)",
+            "round 2: 2 frames with a non-finite gate measure (the expert drove) (nonfinite_measures, in 1 of 1 seeds)"]
         assert (m2["iteration"], m2["dataset_size"], m2["labels_added"]) == (2, N0 + 2 * T, T)
         assert client.phase == "finished"
         assert client.set_task_performance(2, 0.5)["task_performance"] == 0.5
@@ -176,7 +183,6 @@ def bad_lines():
         (b'{"op": "record", "obs": [0, 0, 0, 0]}', "record: field 'expert_action' is missing (required: obs, expert_action)"),
         (b'{"op": "record", "obs": [0, 0, 0, 0], "expert_action": [0, 0]}', "record: no frame observed (call observe"),
         (b'{"op": "end_episode"}', "end_episode: no frame of an episode has been observed"),
-        (b'{"op": "end_round"}', "end_round: the round has no labels yet; nothing to fit"),
         (b'{"op": "end_round", "task_performance": "high"}',
          "end_round: field 'task_performance' must be a number (or null for none); got \"high\""),
         (b'{"op": "end_round", "nonfinite_returns": -1}', "end_round: field 'nonfinite_returns' must be an integer >= 0; got -1"),

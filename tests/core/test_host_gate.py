@@ -196,6 +196,10 @@ def test_a_short_round_and_refused_labels_are_reported():
     assert int(m.labels_out_of_bounds) == 4  # the second entry, 2.0, lies outside Box(2)'s [-1, 1]
     assert f"round 1: closed with 4/{T} labels (the quota was not filled)" in msgs
     assert any("labels outside the action space" in x for x in msgs)
+    # a collection round may close with no label (a person who never took over): D is refitted as it is
+    with pytest.warns(RuntimeWarning, match=f"round 2: closed with 0/{T} labels"):
+        m2 = gate.end_round()
+    assert int(m2.dataset_size) == int(m.dataset_size) and int(m2.labels_added) == 0 and gate.finished
 
 
 def test_save_and_load_restore_everything(tmp_path):
