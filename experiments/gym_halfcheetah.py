@@ -108,9 +108,9 @@ def run(args) -> int:
     folder = args.out / (args.method + ("-socket" if args.via == "socket" else ""))
     expert_info = measure_expert(args, env, expert)
     if args.method == "expert":
-        from experiments.benchmark import device_name, versions
+        from experiments.benchmark import device_name
         host_results.write(folder / "metrics.json", {"env": "gym-halfcheetah", "method": "expert",
-                                                     "device": device_name(), "versions": versions(),
+                                                     "device": device_name(), "versions": host_results.versions(),
                                                      "expert": expert_info})
         return 0
 

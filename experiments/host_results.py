@@ -51,12 +51,25 @@ def result(env: str, method: str, preset: str, seed: int, cfg, hp_kwargs: dict, 
     """The benchmark's result record for one host-side session (``benchmark.Program.result``'s
     fields that apply; ``extra`` adds the command's own)."""
     import jax
-    from experiments.benchmark import _config_record, device_name, versions
+    from experiments.benchmark import _config_record, device_name
     config = _config_record(cfg, hp_kwargs)
     config["not_table4"] = not_table4
     return {"env": env, "method": method, "preset": preset, "seeds": 1, "seed_numbers": [seed],
             "config": config, "jax_version": jax.__version__, "versions": versions(), "device": device_name(),
             "wall_time_s": wall_s, **extra, "iterations": [row(m) for m in rounds]}
+
+
+def versions() -> dict:
+    """The benchmark's versions, and Gymnasium's."""
+    from importlib import metadata
+
+    from experiments.benchmark import versions as benchmark_versions
+    out = benchmark_versions()
+    try:
+        out["gymnasium"] = metadata.version("gymnasium")
+    except metadata.PackageNotFoundError:
+        out["gymnasium"] = None
+    return out
 
 
 def write(path: pathlib.Path, res: dict) -> None:

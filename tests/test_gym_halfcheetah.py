@@ -7,7 +7,8 @@ import math
 import pytest
 
 pytest.importorskip("gymnasium")
-pytest.importorskip("imageio")  # Gymnasium's MuJoCo envs need it (the gym extra installs it)
+pytest.importorskip("mujoco")
+pytest.importorskip("imageio")  # Gymnasium's MuJoCo envs need both (the gym extra installs them)
 
 from experiments import gym_halfcheetah  # noqa: E402
 from experiments.benchmark import EXTRA_FIELDS, SCHEMA_FIELDS  # noqa: E402
@@ -36,6 +37,7 @@ def test_rnd_dagger_on_gymnasium_halfcheetah_through_the_socket(tmp_path, capsys
         for k in SCHEMA_FIELDS + EXTRA_FIELDS:
             assert len(r[k]) == 1 and math.isfinite(r[k][0]), (r["iteration"], k)
         assert r["thresholds"]["lam"][0] > 0 and math.isfinite(r["bc_loss"][0])
+    assert res["warnings"] == [] and res["versions"]["gymnasium"] is not None
     assert res["via"] == "socket" and res["config"]["lambda_factor"] == 1.0
     assert res["config"]["not_table4"]["lambda_factor"] == "set by the command"
     # the shipped expert runs in Gymnasium: its first 100 frames score as in MJX (405 +- 27)
