@@ -28,7 +28,7 @@ import pathlib
 import sys
 import time
 
-from experiments.cli import EXIT_BAD_INPUT, check_choice, check_positive, check_seed
+from experiments.runner.cli import EXIT_BAD_INPUT, check_choice, check_positive, check_seed
 
 METHODS = ("rnd_dagger", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "expert")
 VIAS = ("local", "socket")
@@ -98,7 +98,7 @@ def run(args) -> int:
     import jax
 
     from envs.halfcheetah import gymnasium_env
-    from experiments import host_results
+    from experiments.runner import host_results
     from rnd_dagger_jax import host_loop
     from rnd_dagger_jax.host_gate import HostGate, external_session
 

@@ -7,7 +7,7 @@
 
 The protocol (JSON lines over TCP) is ``docs/gate_protocol.md``; the reference client is
 ``rnd_dagger_jax/gate_client.py``. A named env takes the benchmark's settings for the
-method at the preset (``experiments/presets.py``: its observation size, action space,
+method at the preset (``experiments/runner/presets.py``: its observation size, action space,
 T, K, D0, networks and fits; the game must send that env's observation); ``external`` is an
 env described by its sizes alone, with the quick preset's learner. ``--samples-per-round``,
 ``--rounds`` and ``--initial-size`` replace the preset's T, K and D0 size.
@@ -29,8 +29,8 @@ import signal
 import sys
 import time
 
-from experiments.cli import EXIT_BAD_INPUT, check_choice, check_positive, check_seed
-from experiments.host_results import HOST_METHODS
+from experiments.runner.cli import EXIT_BAD_INPUT, check_choice, check_positive, check_seed
+from experiments.runner.host_results import HOST_METHODS
 
 ENVS = ("racecar", "maze", "halfcheetah", "external")
 SIGNALS = ("intervene", "risk")
@@ -96,7 +96,7 @@ def parse_args(argv=None):
         check_positive("--obs-size", args.obs_size)
         args.action_space = parse_action(args.action)
     else:
-        from experiments import presets
+        from experiments.runner import presets
         for flag in ("obs_size", "action"):
             if getattr(args, flag) is not None:
                 raise ValueError(f"--{flag.replace('_', '-')} is for --env external; --env {args.env} "
@@ -133,7 +133,7 @@ def check_out(args) -> None:
 
 def build(args):
     """``(SessionConfig, HyperParams, hp kwargs, not_table4, obs_size)``."""
-    from experiments import host_results, presets
+    from experiments.runner import host_results, presets
     overrides = {}
     if args.samples_per_round is not None:
         overrides["samples_per_iteration"] = args.samples_per_round
@@ -158,7 +158,7 @@ def build(args):
 def run(args) -> int:
     import jax
 
-    from experiments import host_results
+    from experiments.runner import host_results
     from rnd_dagger_jax.gate_server import GateServer
     from rnd_dagger_jax.host_gate import HostGate, external_session
 

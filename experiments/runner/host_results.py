@@ -18,7 +18,7 @@ def settings(env: str, method: str, preset: str, seed: int, overrides: Optional[
     ``env``'s ``preset``, as the benchmark runs it with ``--defaults grid``; ``overrides``:
     SessionConfig fields set on top, ``hyper``: HyperParams fields (named in not_table4).
     A grid choice made on ``seed`` is refused (ValueError)."""
-    from experiments import presets
+    from experiments.runner import presets
     from rnd_dagger_jax import HyperParams, SessionConfig
     choices = json.loads(CHOICES.read_text()) if CHOICES.exists() else None
     values, src = presets.grid_choice(choices, env, method, preset)
