@@ -182,7 +182,8 @@ def run(args) -> int:
 
     def stop(signum, frame):
         raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, stop)
+    for sig in (signal.SIGTERM, signal.SIGINT):  # SIGINT too: a shell's background job ignores it
+        signal.signal(sig, stop)
     host, port = server.address
     print(f"serving {args.method} ({args.env}: obs_size {obs_size}, action {cfg.action_space!r}; "
           f"phase {server.status()['phase']}, {gate.dataset_size} labels) on {host}:{port}; "
