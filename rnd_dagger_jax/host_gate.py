@@ -430,7 +430,9 @@ class HostGate:
         its quota is filled (even with no label: D is refitted as it is) is warned about
         (``session.round_warnings``), never hidden.
         ``task_performance``: the host's evaluation of the policy after the fit, if it has
-        one yet (``set_task_performance`` can fill it in later); NaN otherwise."""
+        one yet; NaN otherwise (evaluate after the fit and set it in the returned metrics,
+        ``m.replace(task_performance=...)``, as ``host_loop.run_session`` does; over the
+        socket, ``set_task_performance``)."""
         if self.finished:
             raise ValueError(f"end_round: all {self.cfg.n_iterations} rounds are closed")
         initial = self.initial
