@@ -167,23 +167,32 @@ class PlayApp:
     """One play session. ``run()`` loops until the session ends or the person quits;
     tests call ``tick()`` themselves, posting pygame events between ticks."""
 
-    def __init__(self, cfg: PlayConfig, clock=None, screen=None, stream=None):
+    def __init__(self, cfg: PlayConfig, clock=None, screen=None, stream=None, reuse: Optional["PlayApp"] = None):
+        """``clock``: a clock class (called with the session's time so far) instead of
+        ``cfg.clock``'s (tests: ``VirtualClock`` with the keyboard). ``reuse``: an app of the same session whose compiled pieces
+        (game, session, gate, evaluation) this one takes, for ``--resume`` only: every bit
+        of state is then read from the checkpoint (tests: one compile)."""
         from rnd_dagger_jax.host_gate import HostGate
         self.cfg = cfg.check()
         check_out(cfg)
         self.stream = stream if stream is not None else sys.stdout
         self.messages: collections.deque = collections.deque(maxlen=4)
-        pygame = pygame_module()
         self.bindings = load_bindings(cfg.env, cfg.keys)
-        self.game = Game(cfg.env)
         self.sizes = cfg.sizes()
-        static, self.hp_kwargs = session_settings(cfg.env, cfg.method, cfg.preset, self.sizes,
-                                                  cfg.session_overrides, cfg.hyper_overrides)
-        self.scfg, hp, self.session = build_session(self.game, cfg.method, static, self.hp_kwargs)
         self.person_gate = cfg.expert == "keyboard"  # HG-DAgger: the person's key is the gate
         k_gate, self.key, self.k_eval = jax.random.split(jax.random.key(cfg.seed), 3)
-        self.gate = HostGate(self.session, hp, k_gate, person=self.person_gate)
-        self.evaluate = self._make_evaluate()
+        if reuse is not None:
+            if not cfg.resume or reuse.cfg.run_record() != cfg.run_record():
+                raise ValueError("PlayApp(reuse=...): allowed only with resume=True, for the same session")
+            self.game, self.scfg, self.session, self.hp_kwargs = reuse.game, reuse.scfg, reuse.session, reuse.hp_kwargs
+            self.gate, self.evaluate = reuse.gate, reuse.evaluate
+        else:
+            self.game = Game(cfg.env)
+            static, self.hp_kwargs = session_settings(cfg.env, cfg.method, cfg.preset, self.sizes,
+                                                      cfg.session_overrides, cfg.hyper_overrides)
+            self.scfg, hp, self.session = build_session(self.game, cfg.method, static, self.hp_kwargs)
+            self.gate = HostGate(self.session, hp, k_gate, person=self.person_gate)
+            self.evaluate = self._make_evaluate()
 
         self.view = View(make_map(self.game), screen,
                          caption=f"{METHOD_NAMES[cfg.method]} on {ENV_NAMES[cfg.env]}: play the expert")
@@ -218,7 +227,7 @@ class PlayApp:
             cfg.out.mkdir(parents=True, exist_ok=True)
             write_json(cfg.out / "run.json", cfg.run_record())
             self._reset_env()
-        self.clock = clock if clock is not None else CLOCKS[cfg.clock](offset=self.clock_s)
+        self.clock = (clock or CLOCKS[cfg.clock])(offset=self.clock_s)
         self.next_due = self.clock.now()
         self.last_save = self.clock.now()
         self.last_draw = -math.inf
@@ -262,7 +271,10 @@ class PlayApp:
 
     @property
     def round_index(self) -> int:
-        """The open round: 0 while D0 is collected, then 1..K."""
+        """The open round: 0 while D0 is collected, then 1..K (during a retrain: the round
+        being closed; the worker thread moves the gate on)."""
+        if getattr(self, "retrain", None) is not None:
+            return self.retrain.round_index
         return 0 if self.gate.initial else self.gate.iteration + 1
 
     @property
@@ -485,6 +497,7 @@ class PlayApp:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             m = self.gate.end_round()
+        self._strong_state()
         s = self.gate.state
         key = jax.random.fold_in(self.k_eval, int(m.iteration))
         tp, bad = jax.device_get(self.evaluate(s.policy.params, s.rnd, s.stats, s.thresholds, key))
@@ -567,11 +580,20 @@ class PlayApp:
             self._say(f"saved ({reason}): round {self.round_index}, frame {self.frame}, D = {self.gate.dataset_size}")
         return folder
 
+    def _strong_state(self) -> None:
+        """Work-around for ``HostGate.end_round``, which leaves two leaves of its state
+        (``observed``, ``last_label``) as Python bools: as arrays again, the next
+        ``observe`` is not compiled a second time, and ``load`` (which reads the shapes of
+        the current state) accepts the state."""
+        self.gate.state = jax.tree.map(lambda x: jax.numpy.asarray(x) if isinstance(x, bool) else x,
+                                       self.gate.state)
+
     def _restore(self) -> bool:
         folder = self.checkpoints.latest()
         if folder is None:
             self._say("--resume: no checkpoint yet; starting from the beginning")
             return False
+        self._strong_state()
         self.gate.load(folder / "gate.npz")
         treedef = jax.tree.structure(self.game.state_template())
         with np.load(folder / "env.npz") as z:
@@ -604,7 +626,7 @@ class PlayApp:
             "config": config, "jax_version": jax.__version__, "versions": versions(), "device": device_name(),
             "wall_time_s": self.clock.now(), "warnings": self.warnings, "iterations": self.iterations,
             "play": {
-                "expert": cfg.expert, "clock": cfg.clock, "speedup": cfg.speedup, "countdown_s": cfg.countdown,
+                "expert": cfg.expert, "clock": "virtual" if self.clock.virtual else "real", "speedup": cfg.speedup, "countdown_s": cfg.countdown,
                 "finished": self.gate.finished, "frames": self.frame, "rounds_closed": len(self.iterations),
                 "person_drive_s": round(t["drive_s"], 6), "person_watch_s": round(t["watch_s"], 6),
                 "countdowns_s": round(t["countdown_s"], 6), "paused_s": round(t["paused_s"], 6),
@@ -640,7 +662,8 @@ class PlayApp:
         elif self.paused:
             mode, banner = "paused", "PAUSED"
         elif p is not None and p.countdown_end is not None:
-            mode, banner = "countdown", f"YOU DRIVE IN {max(p.countdown_end - now, 0.0):.1f} s"
+            left = math.ceil(max(p.countdown_end - now, 0.0) * 10 - 1e-9) / 10  # never 0.0 while it waits
+            mode, banner = "countdown", f"YOU DRIVE IN {left:.1f} s"
         elif person_now:
             mode, banner = "person", "YOU DRIVE" + (" (D0)" if gate.initial else "")
         else:

@@ -134,4 +134,6 @@ def build_session(game: Game, method: str, static: dict, dynamic: dict):
         raise ValueError(f"--method {method!r} is invalid; allowed: {', '.join(METHODS)}")
     cfg = SessionConfig(method=method, **static)
     hp = HyperParams.create(**dynamic)
-    return cfg, hp, make_session(game.env, game.expert, cfg, hp)
+    session = make_session(game.env, game.expert, cfg, hp)
+    # the fresh learner in one compiled call (HostGate builds it; op by op it takes seconds)
+    return cfg, hp, session._replace(new_learner=jax.jit(session.new_learner))

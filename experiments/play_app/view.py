@@ -57,6 +57,11 @@ class _Frame:
     def __call__(self, x, y) -> Tuple[int, int]:
         return int(round(self.ox + x * self.scale)), int(round(self.oy - y * self.scale))
 
+    def array(self, xy) -> np.ndarray:
+        """[n, 2] world -> [n, 2] screen."""
+        xy = np.asarray(xy, np.float64)
+        return np.round(np.stack([self.ox + xy[:, 0] * self.scale, self.oy - xy[:, 1] * self.scale], 1))
+
     def points(self, xy) -> List[Tuple[int, int]]:
         return [self(float(p[0]), float(p[1])) for p in xy]
 
@@ -165,11 +170,18 @@ class View:
         colour = COLOURS[scene.mode]
         scr.fill(BG)
         scr.blit(m.surface, (0, 0))
-        pts = list(scene.trail)
-        for (x0, y0, p0), (x1, y1, _) in zip(pts[:-1], pts[1:]):
-            a, b = m.f(x0, y0), m.f(x1, y1)
-            if abs(a[0] - b[0]) + abs(a[1] - b[1]) < 60:  # no line across an episode's reset
-                pygame.draw.line(scr, COLOURS["person" if p0 else "policy"], a, b, 3)
+        if len(scene.trail) >= 2:
+            t = np.asarray(scene.trail, np.float64)
+            xy, who, n = m.f.array(t[:, :2]), t[:, 2] > 0.5, len(t)
+            jump = np.abs(np.diff(xy, axis=0)).sum(1) >= 60  # an episode's reset: no line across
+            change = who[1:] != who[:-1]  # the driver changes: the line goes on in the new colour
+            start = 0
+            for c in list(np.flatnonzero(jump | change) + 1) + [n]:
+                end = c + 1 if c < n and not jump[c - 1] else c
+                if end - start >= 2:
+                    colour = COLOURS["person" if who[start] else "policy"]
+                    pygame.draw.lines(scr, colour, False, xy[start:end].tolist(), 3)
+                start = c
         m.draw_agent(scr, scene.pos, scene.heading, scene.goal, colour)
         pygame.draw.rect(scr, colour, pygame.Rect(0, 0, MAP_SIZE, MAP_SIZE), 8)
 
