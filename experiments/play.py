@@ -5,7 +5,7 @@ HG-DAgger), the game runs faster than real time while the policy drives alone.
         [--expert keyboard|oracle] [--speedup 20] [--countdown 1.5] [--preset quick|paper|tiny]
         [--rounds K] [--labels T] [--initial-labels N0] [--seed 0] [--out results/play-...]
         [--resume] [--keys experiments/play_keys.toml] [--clock real|virtual] [--headless]
-        [--no-sound] [--autosave 60] [--fps 30]
+        [--no-sound] [--no-evaluate] [--autosave 60] [--fps 30]
 
 The loop is ``experiments/play_app/app.py``; keys are mapped in ``experiments/play_keys.toml``.
 Output in ``--out``: ``metrics.json`` (the benchmark's schema and the person's wall-clock
@@ -43,6 +43,7 @@ def parse_args(argv=None):
     ap.add_argument("--clock", default="real", help="real, or virtual (no waiting; --expert oracle only)")
     ap.add_argument("--headless", action="store_true", help="no window (SDL's dummy video driver)")
     ap.add_argument("--no-sound", action="store_true")
+    ap.add_argument("--no-evaluate", action="store_true", help="do not evaluate the policy between rounds")
     ap.add_argument("--autosave", type=float, default=60.0, help="seconds of play between checkpoints (0: off)")
     ap.add_argument("--fps", type=float, default=30.0, help="pictures a second")
     return ap.parse_args(argv)
@@ -55,7 +56,8 @@ def config(args):
                       rounds=args.rounds, labels=args.labels, initial_labels=args.initial_labels,
                       speedup=args.speedup, countdown=args.countdown, seed=args.seed, out=args.out,
                       resume=args.resume, keys=args.keys or DEFAULT_KEYS, clock=args.clock, fps=args.fps,
-                      autosave=args.autosave, sound=not args.no_sound).check()
+                      autosave=args.autosave, sound=not args.no_sound,
+                      evaluate=not args.no_evaluate).check()
 
 
 def main(argv=None) -> int:

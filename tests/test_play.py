@@ -247,7 +247,7 @@ def test_the_gate_calls_the_keyboard_the_clock_slows_and_quit_resume_keep_everyt
 
 def test_hg_dagger_the_person_takes_over_and_hands_back_with_a_key(tmp_path):
     log = Log()
-    app = PlayApp(settings(tmp_path / "hg", method="hg_dagger", initial_labels=20, labels=400,
+    app = PlayApp(settings(tmp_path / "hg", method="hg_dagger", initial_labels=20, labels=400, evaluate=False,
                            session_overrides={**SMALL, "bc_updates": 50, "rnd_updates": 10}),
                   clock=VirtualClock, stream=log)
     person = Person()

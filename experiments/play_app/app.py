@@ -35,8 +35,8 @@ import numpy as np
 from experiments.play_app import figures
 from experiments.play_app.clock import CLOCKS, FAST, REAL, frame_seconds, pace
 from experiments.play_app.controls import DEFAULT_KEYS, Input, load_bindings, pygame_module
-from experiments.play_app.game import ENVS, EXPERTS, METHODS, Game, Sizes, build_session, preset_sizes, \
-    session_settings
+from experiments.play_app.game import ENVS, EXPERTS, METHODS, Sizes, build_session, preset_sizes, \
+    session_settings, shared_game
 from experiments.play_app.records import Checkpoints, read_jsonl, round_file, write_json, write_jsonl
 from experiments.play_app.sound import Beeper
 from experiments.play_app.view import CHART_FRAMES, Scene, View, make_map
@@ -72,6 +72,7 @@ class PlayConfig:
     fps: float = 30.0
     autosave: float = 60.0  # seconds of play between checkpoints within a round (0: off)
     sound: bool = True
+    evaluate: bool = True  # the policy alone on the preset's evaluation episodes after each round
     stay_open: Optional[bool] = None  # keep the window after the session (None: with the keyboard)
     session_overrides: dict = dataclasses.field(default_factory=dict)  # SessionConfig fields
     hyper_overrides: dict = dataclasses.field(default_factory=dict)  # HyperParams fields
@@ -185,14 +186,14 @@ class PlayApp:
             if not cfg.resume or reuse.cfg.run_record() != cfg.run_record():
                 raise ValueError("PlayApp(reuse=...): allowed only with resume=True, for the same session")
             self.game, self.scfg, self.session, self.hp_kwargs = reuse.game, reuse.scfg, reuse.session, reuse.hp_kwargs
-            self.gate, self.evaluate = reuse.gate, reuse.evaluate
+            self.gate, self._evaluate = reuse.gate, reuse._evaluate
         else:
-            self.game = Game(cfg.env)
+            self.game = shared_game(cfg.env)
             static, self.hp_kwargs = session_settings(cfg.env, cfg.method, cfg.preset, self.sizes,
                                                       cfg.session_overrides, cfg.hyper_overrides)
             self.scfg, hp, self.session = build_session(self.game, cfg.method, static, self.hp_kwargs)
             self.gate = HostGate(self.session, hp, k_gate, person=self.person_gate)
-            self.evaluate = self._make_evaluate()
+            self._evaluate = None
 
         self.view = View(make_map(self.game), screen,
                          caption=f"{METHOD_NAMES[cfg.method]} on {ENV_NAMES[cfg.env]}: play the expert")
@@ -206,6 +207,8 @@ class PlayApp:
         self.checkpoints = Checkpoints(cfg.out)
         self._executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
         self._compiled: set = set()
+        if cfg.evaluate and self._evaluate is None:  # compiled in the worker while D0 is played
+            self._evaluate = self._executor.submit(self._compile_evaluate)
 
         # the loop's own state (saved with every checkpoint)
         self.frame = 0
@@ -251,14 +254,17 @@ class PlayApp:
         self._say(("resumed " if resumed else "") + f"session in {cfg.out}")
 
     # --- the pieces the loop calls -------------------------------------------------------
-    def _make_evaluate(self):
+    def _compile_evaluate(self):
+        """The policy's evaluation alone on ``n_eval_episodes`` of the session's vectorised
+        episodes (``Rollout.evaluate_counted``), compiled ahead of time."""
         from rnd_dagger_jax.rollout import Learner
         ro, method, hp = self.session.rollout, self.cfg.method, self.gate.hp
 
         def evaluate(params, rnd, stats, thresholds, key):
             act = ro.policy_act_fn(Learner(params, rnd, stats, thresholds), method, hp)
             return ro.evaluate_counted(act, key)
-        return jax.jit(evaluate)
+        s = self.gate.state
+        return jax.jit(evaluate).lower(s.policy.params, s.rnd, s.stats, s.thresholds, self.k_eval).compile()
 
     def _say(self, msg: str) -> None:
         self.messages.append(msg)
@@ -430,10 +436,10 @@ class PlayApp:
         }
         self.totals["late_s"] += late
         self.totals["countdown_s"] += p.countdown_s
-        if person:
-            self.totals["drive_s"] += dt
+        if person:  # the frame took its pace's time, and what the computer was late by
+            self.totals["drive_s"] += dt + late
         if person or self.method == "hg_dagger" or gate.initial:
-            self.totals["watch_s"] += dt + p.countdown_s
+            self.totals["watch_s"] += dt + late + p.countdown_s
         else:
             self.totals["watch_s"] += p.countdown_s
         self.prev_person = person
@@ -498,10 +504,11 @@ class PlayApp:
             warnings.simplefilter("always")
             m = self.gate.end_round()
         self._strong_state()
-        s = self.gate.state
-        key = jax.random.fold_in(self.k_eval, int(m.iteration))
-        tp, bad = jax.device_get(self.evaluate(s.policy.params, s.rnd, s.stats, s.thresholds, key))
-        m = m.replace(task_performance=np.float32(tp), nonfinite_returns=np.int32(bad))
+        if self._evaluate is not None:
+            s = self.gate.state
+            key = jax.random.fold_in(self.k_eval, int(m.iteration))
+            tp, bad = jax.device_get(self._evaluate.result()(s.policy.params, s.rnd, s.stats, s.thresholds, key))
+            m = m.replace(task_performance=np.float32(tp), nonfinite_returns=np.int32(bad))
         return m, [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
 
     def _poll_retrain(self) -> None:
@@ -530,8 +537,8 @@ class PlayApp:
         self.next_due = self.clock.now()
         self.over = self.gate.finished
         tp = float(m.task_performance)
-        self._say(f"round {r.round_index}: retrained in {secs:.1f} s; the policy's {self.scfg.task_metric} "
-                  f"alone: {tp:.3f}; D = {int(m.dataset_size)}")
+        perf = f"the policy's {self.scfg.task_metric} alone: {tp:.3f}" if self._evaluate else "not evaluated"
+        self._say(f"round {r.round_index}: retrained in {secs:.1f} s; {perf}; D = {int(m.dataset_size)}")
         self.save("round")
         self.write_metrics()
         if self.over:
@@ -632,7 +639,7 @@ class PlayApp:
                 "countdowns_s": round(t["countdown_s"], 6), "paused_s": round(t["paused_s"], 6),
                 "retrain_wait_s": round(t["retrain_s"], 6), "late_s": round(t["late_s"], 6), "retrains": self.retrains, "episodes": self.episodes,
                 "frame_records": [str(round_file(cfg.out, i).relative_to(cfg.out)) for i in range(len(self.iterations))],
-                "what": "person_drive_s: wall time of the frames the person drove; person_watch_s: the time the "
+                "what": "person_drive_s: wall time of the frames the person drove (wall_s + late_s); person_watch_s: the time the "
                         "person had to look at the game (HG-DAgger and D0: every frame; RND-DAgger: the frames "
                         "driven and the countdowns before them); frame records: one JSON line per frame",
             },
@@ -681,7 +688,7 @@ class PlayApp:
         marked = sum(e["outcome"].startswith("marked") for e in self.episodes)
         wins = sum(e["outcome"] in ("success", "marked_success") for e in self.episodes)
         lines.append(f"Episodes {len(self.episodes)} ({wins} successful, {marked} marked)")
-        if self.iterations:
+        if self.iterations and self.iterations[-1]["task_performance"][0] is not None:
             last = self.iterations[-1]
             lines.append(f"Policy alone: {self.scfg.task_metric} {last['task_performance'][0]:.2f} "
                          f"(after round {last['iteration']})")

@@ -59,8 +59,10 @@ def write_figures(out) -> List[pathlib.Path]:
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     labels = [_label(f, m, runs) for f, m in runs]
     xs = range(len(runs))
-    drive = [m["play"]["person_drive_s"] / 60.0 for _, m in runs]
-    watch = [m["play"]["person_watch_s"] / 60.0 for _, m in runs]
+    longest = max(m["play"]["person_watch_s"] for _, m in runs)
+    unit, per = ("min", 60.0) if longest >= 120 else ("s", 1.0)
+    drive = [m["play"]["person_drive_s"] / per for _, m in runs]
+    watch = [m["play"]["person_watch_s"] / per for _, m in runs]
     colours = [METHOD_COLOURS.get(m["method"], "tab:gray") for _, m in runs]
     ax.bar([x - 0.2 for x in xs], watch, width=0.4, color=colours, alpha=0.45, label="watched")
     ax.bar([x + 0.2 for x in xs], drive, width=0.4, color=colours, label="driven")
@@ -68,15 +70,15 @@ def write_figures(out) -> List[pathlib.Path]:
         ax.text(x - 0.2, w, f"{w:.1f}", ha="center", va="bottom", fontsize=8)
         ax.text(x + 0.2, d, f"{d:.1f}", ha="center", va="bottom", fontsize=8)
     ax.set_xticks(list(xs), labels, fontsize=8)
-    ax.set_ylabel("person's time (min)")
+    ax.set_ylabel(f"person's time ({unit})")
     ax.set_title(f"{env}: the person's time (cf. the paper's Fig. 5b)", fontsize=10)
     ax.legend(fontsize=8)
     for (folder, m), label in zip(runs, labels):
         it = m["iterations"]
-        ax2.plot([r["dataset_size"][0] for r in it], [r.get("person_watch_s", [0.0])[0] / 60.0 for r in it],
+        ax2.plot([r["dataset_size"][0] for r in it], [r.get("person_watch_s", [0.0])[0] / per for r in it],
                  marker="o", color=METHOD_COLOURS.get(m["method"], "tab:gray"), label=label.replace("\n", " "))
     ax2.set_xlabel("dataset size (labels)")
-    ax2.set_ylabel("time watched so far (min)")
+    ax2.set_ylabel(f"time watched so far ({unit})")
     ax2.set_title("the person's time against the dataset", fontsize=10)
     ax2.legend(fontsize=8)
     fig.tight_layout()

@@ -97,6 +97,17 @@ class Game:
         return jax.eval_shape(self.env.reset, jax.random.key(0))
 
 
+_GAMES = {}
+
+
+def shared_game(env_name: str) -> Game:
+    """One ``Game`` per env and process: it holds only pure jitted functions, so sessions
+    of the same env share its compiled steps."""
+    if env_name not in _GAMES:
+        _GAMES[env_name] = Game(env_name)
+    return _GAMES[env_name]
+
+
 @dataclasses.dataclass(frozen=True)
 class Sizes:
     """A session's size: K rounds of T labels after D0's N0."""

@@ -179,8 +179,8 @@ class View:
             for c in list(np.flatnonzero(jump | change) + 1) + [n]:
                 end = c + 1 if c < n and not jump[c - 1] else c
                 if end - start >= 2:
-                    colour = COLOURS["person" if who[start] else "policy"]
-                    pygame.draw.lines(scr, colour, False, xy[start:end].tolist(), 3)
+                    line = COLOURS["person" if who[start] else "policy"]
+                    pygame.draw.lines(scr, line, False, xy[start:end].tolist(), 3)
                 start = c
         m.draw_agent(scr, scene.pos, scene.heading, scene.goal, colour)
         pygame.draw.rect(scr, colour, pygame.Rect(0, 0, MAP_SIZE, MAP_SIZE), 8)
