@@ -29,8 +29,10 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="racecar", help="racecar or maze")
     ap.add_argument("--method", default="rnd_dagger", help="rnd_dagger or hg_dagger")
-    ap.add_argument("--expert", default="keyboard", help="keyboard (a person) or oracle (the env's oracle plays the person)")
-    ap.add_argument("--speedup", type=float, default=20.0, help="game speed while the policy drives alone (x real time)")
+    ap.add_argument("--expert", default="keyboard",
+                    help="keyboard (a person) or oracle (the env's oracle plays the person)")
+    ap.add_argument("--speedup", type=float, default=20.0,
+                    help="game speed while the policy drives alone (x real time)")
     ap.add_argument("--countdown", type=float, default=1.5, help="seconds of warning before the person drives")
     ap.add_argument("--preset", default="quick", help="the benchmark preset the sizes and fits come from")
     ap.add_argument("--rounds", type=int, default=None, help="K collection rounds (default: the preset's)")
@@ -39,7 +41,8 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=pathlib.Path, default=None, help="default: results/play-ENV-METHOD-EXPERT")
     ap.add_argument("--resume", action="store_true", help="continue the session in --out from its last checkpoint")
-    ap.add_argument("--keys", type=pathlib.Path, default=None, help="the key map (default: experiments/play_keys.toml)")
+    ap.add_argument("--keys", type=pathlib.Path, default=None,
+                    help="the key map (default: experiments/play_keys.toml)")
     ap.add_argument("--clock", default="real", help="real, or virtual (no waiting; --expert oracle only)")
     ap.add_argument("--headless", action="store_true", help="no window (SDL's dummy video driver)")
     ap.add_argument("--no-sound", action="store_true")

@@ -10,7 +10,6 @@ press the test knows.
 
 import json
 import os
-import pathlib
 import shutil
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -27,7 +26,7 @@ from experiments.play_app import clock as clock_lib  # noqa: E402
 from experiments.play_app import controls, records, sound  # noqa: E402
 from experiments.play_app.app import PlayApp, PlayConfig  # noqa: E402
 from experiments.play_app.clock import VirtualClock  # noqa: E402
-from experiments.play_app.view import COLOURS, MAP_SIZE, WINDOW, MazeMap, Scene, View  # noqa: E402
+from experiments.play_app.view import COLOURS, WINDOW, MazeMap, Scene, View  # noqa: E402
 
 N0, T = 50, 60  # D0's labels, a round's
 W = 6  # the minimal expert time of these sessions: W calm frames hand control back
@@ -78,8 +77,9 @@ class Person:
 
     def drive(self, app, until, max_ticks=40000):
         for _ in range(max_ticks):
-            if not app.running or until(app):
+            if until(app):
                 return
+            assert app.running, "the session ended first"
             frame = app.frame
             want = self.sync(app)
             app.tick()

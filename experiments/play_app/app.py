@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 from experiments.play_app import figures
-from experiments.play_app.clock import CLOCKS, FAST, REAL, frame_seconds, pace
+from experiments.play_app.clock import CLOCKS, frame_seconds, pace
 from experiments.play_app.controls import DEFAULT_KEYS, Input, load_bindings, pygame_module
 from experiments.play_app.game import ENVS, EXPERTS, METHODS, Sizes, build_session, preset_sizes, \
     session_settings, shared_game
@@ -92,7 +92,8 @@ class PlayConfig:
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"{flag} {value!r} is invalid; allowed: an int >= 1")
         for flag, value, lo, hi in (("--speedup", self.speedup, 1.0, 100.0), ("--countdown", self.countdown, 0.0, 10.0),
-                                    ("--fps", self.fps, 1.0, 240.0), ("--autosave", self.autosave, 0.0, math.inf)):
+                                    ("--fps", self.fps, 1.0, 240.0),
+                                    ("--autosave", self.autosave, 0.0, math.inf)):
             if not (isinstance(value, (int, float)) and lo <= value <= hi):
                 raise ValueError(f"{flag} {value!r} is invalid; allowed: a number in [{lo:g}, {hi:g}]")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -170,9 +171,10 @@ class PlayApp:
 
     def __init__(self, cfg: PlayConfig, clock=None, screen=None, stream=None, reuse: Optional["PlayApp"] = None):
         """``clock``: a clock class (called with the session's time so far) instead of
-        ``cfg.clock``'s (tests: ``VirtualClock`` with the keyboard). ``reuse``: an app of the same session whose compiled pieces
-        (game, session, gate, evaluation) this one takes, for ``--resume`` only: every bit
-        of state is then read from the checkpoint (tests: one compile)."""
+        ``cfg.clock``'s (tests: ``VirtualClock`` with the keyboard). ``reuse``: an app of
+        the same session whose compiled pieces (game, session, gate, evaluation) this one
+        takes, for ``--resume`` only: every bit of state is then read from the checkpoint
+        (tests: one compile)."""
         from rnd_dagger_jax.host_gate import HostGate
         self.cfg = cfg.check()
         check_out(cfg)
@@ -185,7 +187,8 @@ class PlayApp:
         if reuse is not None:
             if not cfg.resume or reuse.cfg.run_record() != cfg.run_record():
                 raise ValueError("PlayApp(reuse=...): allowed only with resume=True, for the same session")
-            self.game, self.scfg, self.session, self.hp_kwargs = reuse.game, reuse.scfg, reuse.session, reuse.hp_kwargs
+            self.game, self.scfg, self.session = reuse.game, reuse.scfg, reuse.session
+            self.hp_kwargs = reuse.hp_kwargs
             self.gate, self._evaluate = reuse.gate, reuse._evaluate
         else:
             self.game = shared_game(cfg.env)
@@ -373,10 +376,19 @@ class PlayApp:
         return self.running
 
     def run(self) -> int:
+        """Loop until the session ends or the person quits. Ctrl-C and SIGTERM quit the same
+        way as Escape: the session is saved first (after a running retrain)."""
+        import signal
+
+        def stop(signum, frame):
+            self.stopping = True
+        old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             while self.running:
                 self.tick()
         finally:
+            for s, h in old.items():
+                signal.signal(s, h)
             self.close()
         return 0
 
@@ -584,7 +596,8 @@ class PlayApp:
         if reason == "round":
             self._say(f"saved after round {self.iterations[-1]['iteration']}: D = {self.gate.dataset_size}")
         elif reason != "autosave":
-            self._say(f"saved ({reason}): round {self.round_index}, frame {self.frame}, D = {self.gate.dataset_size}")
+            self._say(f"saved ({reason}): round {self.round_index}, frame {self.frame}, "
+                      f"D = {self.gate.dataset_size}")
         return folder
 
     def _strong_state(self) -> None:
@@ -633,15 +646,19 @@ class PlayApp:
             "config": config, "jax_version": jax.__version__, "versions": versions(), "device": device_name(),
             "wall_time_s": self.clock.now(), "warnings": self.warnings, "iterations": self.iterations,
             "play": {
-                "expert": cfg.expert, "clock": "virtual" if self.clock.virtual else "real", "speedup": cfg.speedup, "countdown_s": cfg.countdown,
+                "expert": cfg.expert, "clock": "virtual" if self.clock.virtual else "real",
+                "speedup": cfg.speedup, "countdown_s": cfg.countdown, "evaluated": self._evaluate is not None,
                 "finished": self.gate.finished, "frames": self.frame, "rounds_closed": len(self.iterations),
                 "person_drive_s": round(t["drive_s"], 6), "person_watch_s": round(t["watch_s"], 6),
                 "countdowns_s": round(t["countdown_s"], 6), "paused_s": round(t["paused_s"], 6),
-                "retrain_wait_s": round(t["retrain_s"], 6), "late_s": round(t["late_s"], 6), "retrains": self.retrains, "episodes": self.episodes,
-                "frame_records": [str(round_file(cfg.out, i).relative_to(cfg.out)) for i in range(len(self.iterations))],
-                "what": "person_drive_s: wall time of the frames the person drove (wall_s + late_s); person_watch_s: the time the "
-                        "person had to look at the game (HG-DAgger and D0: every frame; RND-DAgger: the frames "
-                        "driven and the countdowns before them); frame records: one JSON line per frame",
+                "retrain_wait_s": round(t["retrain_s"], 6), "late_s": round(t["late_s"], 6),
+                "retrains": self.retrains, "episodes": self.episodes,
+                "frame_records": [str(round_file(cfg.out, i).relative_to(cfg.out))
+                                  for i in range(len(self.iterations))],
+                "what": "person_drive_s: wall time of the frames the person drove (wall_s + late_s); "
+                        "person_watch_s: the time the person had to look at the game (HG-DAgger and D0: "
+                        "every frame; RND-DAgger: the frames driven and the countdowns before them); "
+                        "frame records: one JSON line per frame",
             },
         }
         return write_json(cfg.out / "metrics.json", res)
@@ -664,8 +681,8 @@ class PlayApp:
             if r.estimate_s is None:
                 progress = (None, f"round {r.round_index}: fit + evaluation, compiling... {el:.1f} s")
             else:
-                progress = (el / max(r.estimate_s, 1e-6),
-                            f"round {r.round_index}: {el:.1f} s of ~{r.estimate_s:.1f} s (estimate: the last retrain)")
+                progress = (el / max(r.estimate_s, 1e-6), f"round {r.round_index}: {el:.1f} s of "
+                            f"~{r.estimate_s:.1f} s (estimate: the last retrain)")
         elif self.paused:
             mode, banner = "paused", "PAUSED"
         elif p is not None and p.countdown_end is not None:
@@ -699,7 +716,7 @@ class PlayApp:
         if cfg.method == "hg_dagger":
             thr = float(self.hp_kwargs.get("hg_risk_threshold", 1.0))
             cur = self.chart[-1][0] if self.chart else math.nan
-            label = f"env risk {cur:.2f} vs {thr:g} (what a watcher sees)"
+            label = f"env risk {cur:.2f} vs {thr:g} (the simulated human's cue)"
         else:
             cur = self.chart[-1] if self.chart else (math.nan, math.nan, False)
             w = int(np.asarray(self.gate.hp.min_expert_time))
