@@ -7,7 +7,7 @@ HG-DAgger), the game runs faster than real time while the policy drives alone.
         [--resume] [--keys experiments/play_keys.toml] [--clock real|virtual] [--headless]
         [--no-sound] [--no-evaluate] [--autosave 60] [--fps 30]
 
-The loop is ``experiments/play_app/app.py``; keys are mapped in ``experiments/play_keys.toml``.
+The loop is ``experiments/runner/play/app.py``; keys are mapped in ``experiments/play_keys.toml``.
 Output in ``--out``: ``metrics.json`` (the benchmark's schema and the person's wall-clock
 time), ``frames/round_NN.jsonl`` (one record per frame: who drove, labelled, the measure and
 its threshold, is_intervention / teleop_action, the frame's wall time), ``person_time.png``
@@ -22,7 +22,7 @@ import os
 import pathlib
 import sys
 
-from experiments.cli import EXIT_BAD_INPUT
+from experiments.runner.cli import EXIT_BAD_INPUT
 
 
 def parse_args(argv=None):
@@ -53,8 +53,8 @@ def parse_args(argv=None):
 
 
 def config(args):
-    from experiments.play_app.app import PlayConfig
-    from experiments.play_app.controls import DEFAULT_KEYS
+    from experiments.runner.play.app import PlayConfig
+    from experiments.runner.play.controls import DEFAULT_KEYS
     return PlayConfig(env=args.env, method=args.method, expert=args.expert, preset=args.preset,
                       rounds=args.rounds, labels=args.labels, initial_labels=args.initial_labels,
                       speedup=args.speedup, countdown=args.countdown, seed=args.seed, out=args.out,
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         if args.headless and cfg.expert != "oracle":
             raise ValueError("--headless is invalid with --expert keyboard; allowed: --headless with "
                              "--expert oracle (a person needs the window)")
-        from experiments.play_app.app import check_out
+        from experiments.runner.play.app import check_out
         check_out(cfg)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-    from experiments.play_app.app import PlayApp
+    from experiments.runner.play.app import PlayApp
     try:
         app = PlayApp(cfg)
     except ValueError as e:

@@ -22,11 +22,11 @@ import pygame  # noqa: E402
 import pytest  # noqa: E402
 
 from experiments import play  # noqa: E402
-from experiments.play_app import clock as clock_lib  # noqa: E402
-from experiments.play_app import controls, records, sound  # noqa: E402
-from experiments.play_app.app import PlayApp, PlayConfig  # noqa: E402
-from experiments.play_app.clock import VirtualClock  # noqa: E402
-from experiments.play_app.view import COLOURS, WINDOW, MazeMap, Scene, View  # noqa: E402
+from experiments.runner.play import clock as clock_lib  # noqa: E402
+from experiments.runner.play import controls, records, sound  # noqa: E402
+from experiments.runner.play.app import PlayApp, PlayConfig  # noqa: E402
+from experiments.runner.play.clock import VirtualClock  # noqa: E402
+from experiments.runner.play.view import COLOURS, WINDOW, MazeMap, Scene, View  # noqa: E402
 
 N0, T = 50, 60  # D0's labels, a round's
 W = 6  # the minimal expert time of these sessions: W calm frames hand control back
@@ -392,7 +392,7 @@ def test_a_checkpoint_cut_short_leaves_the_last_one_whole(tmp_path):
 
 
 def test_the_maze_view_draws_the_agent_the_goal_and_the_banner(tmp_path):
-    from experiments.presets import _maze_env
+    from experiments.runner.presets import _maze_env
     env = _maze_env()
     screen = pygame.Surface(WINDOW)
     view = View(MazeMap(env.walls_np, env.params.radius, env.params.success_radius), screen)

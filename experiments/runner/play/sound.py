@@ -8,7 +8,7 @@ from typing import Optional
 
 import numpy as np
 
-from experiments.play_app.controls import pygame_module
+from experiments.runner.play.controls import pygame_module
 
 NO_SOUND = "play: no sound ({why}); hand-overs are shown by the countdown and the colour"
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import presets
+from experiments.runner import presets
 
 ENVS = ("racecar", "maze")
 METHODS = ("rnd_dagger", "hg_dagger")
@@ -123,28 +123,21 @@ def preset_sizes(env: str, method: str, preset: str) -> Sizes:
     return Sizes(static["n_iterations"], static["samples_per_iteration"], n0)
 
 
-def session_settings(env: str, method: str, preset: str, sizes: Sizes, session_overrides: Optional[dict] = None,
-                     hyper_overrides: Optional[dict] = None):
-    """``(SessionConfig kwargs, HyperParams kwargs)``: the benchmark's settings for (env,
-    method, preset) (Table 4, the grid's choices are not applied: the person's session is
-    its own), for one env stepped by the host: D0 is ``initial_labels`` frames of one
-    env, then ``rounds`` rounds of ``labels``. ``session_overrides`` / ``hyper_overrides``
-    set fields on top (the tests' tiny fits)."""
-    static, dynamic = presets.method_settings(env, method, preset)
-    static.update(n_envs=1, initial_envs=1, initial_steps=sizes.initial_labels,
-                  samples_per_iteration=sizes.labels, n_iterations=sizes.rounds, max_steps_per_iteration=None)
-    static.update(session_overrides or {})
-    dynamic.update(hyper_overrides or {})
-    return static, dynamic
-
-
-def build_session(game: Game, method: str, static: dict, dynamic: dict):
-    """``(SessionConfig, HyperParams, Session)`` for the host loop."""
-    from rnd_dagger_jax import HyperParams, SessionConfig, make_session
+def build_session(game: Game, method: str, preset: str, seed: int, sizes: Sizes,
+                  session_overrides: Optional[dict] = None, hyper_overrides: Optional[dict] = None):
+    """``(SessionConfig, HyperParams, HyperParams kwargs, not_table4, Session)``: the
+    benchmark's settings for (env, method, preset), as every host-side command takes them
+    (``host_results.settings``: Table 4, ``presets.OVERRIDES``, the grid search's choices),
+    for one env stepped by the host: D0 is ``initial_labels`` frames of it, then ``rounds``
+    rounds of ``labels``. ``session_overrides`` / ``hyper_overrides`` set fields on top
+    (the tests' tiny fits)."""
+    from experiments.runner import host_results
+    from rnd_dagger_jax import make_session
     if method not in METHODS:
         raise ValueError(f"--method {method!r} is invalid; allowed: {', '.join(METHODS)}")
-    cfg = SessionConfig(method=method, **static)
-    hp = HyperParams.create(**dynamic)
+    overrides = dict(n_envs=1, initial_envs=1, initial_steps=sizes.initial_labels, samples_per_iteration=sizes.labels,
+                     n_iterations=sizes.rounds, max_steps_per_iteration=None, **(session_overrides or {}))
+    cfg, hp, dynamic, not_table4 = host_results.settings(game.name, method, preset, seed, overrides, hyper_overrides)
     session = make_session(game.env, game.expert, cfg, hp)
     # the fresh learner in one compiled call (HostGate builds it; op by op it takes seconds)
-    return cfg, hp, session._replace(new_learner=jax.jit(session.new_learner))
+    return cfg, hp, dynamic, not_table4, session._replace(new_learner=jax.jit(session.new_learner))

@@ -5,7 +5,7 @@ says, frame by frame, who drives.
 One ``tick`` handles the events, then does at most one thing: a frame (observe, the
 driver's action, record the label, step the env), a slice of the countdown before a
 hand-over, a slice of a pause, or a look at the retrain running in its worker thread. The
-clock (``play_app.clock``) paces the frames: real time (10 decisions a second) while the
+clock (``play.clock``) paces the frames: real time (10 decisions a second) while the
 person drives or watches, ``speedup`` times faster while the policy drives alone.
 
 Everything a resumed session needs is checkpointed (``records.Checkpoints``) after every
@@ -32,14 +32,13 @@ from typing import Any, List, Optional
 import jax
 import numpy as np
 
-from experiments.play_app import figures
-from experiments.play_app.clock import CLOCKS, frame_seconds, pace
-from experiments.play_app.controls import DEFAULT_KEYS, Input, load_bindings, pygame_module
-from experiments.play_app.game import ENVS, EXPERTS, METHODS, Sizes, build_session, preset_sizes, \
-    session_settings, shared_game
-from experiments.play_app.records import Checkpoints, read_jsonl, round_file, write_json, write_jsonl
-from experiments.play_app.sound import Beeper
-from experiments.play_app.view import CHART_FRAMES, Scene, View, make_map
+from experiments.runner.play import figures
+from experiments.runner.play.clock import CLOCKS, frame_seconds, pace
+from experiments.runner.play.controls import DEFAULT_KEYS, Input, load_bindings, pygame_module
+from experiments.runner.play.game import ENVS, EXPERTS, METHODS, Sizes, build_session, preset_sizes, shared_game
+from experiments.runner.play.records import Checkpoints, read_jsonl, round_file, write_json, write_jsonl
+from experiments.runner.play.sound import Beeper
+from experiments.runner.play.view import CHART_FRAMES, Scene, View, make_map
 
 FORMAT = 1  # of the session folder
 TRAIL = 300  # positions drawn behind the agent
@@ -79,7 +78,7 @@ class PlayConfig:
 
     def check(self) -> "PlayConfig":
         """Every flag's value, or a ValueError naming it and what is allowed."""
-        from experiments import presets
+        from experiments.runner import presets
         for flag, value, allowed in (("--env", self.env, ENVS), ("--method", self.method, METHODS),
                                      ("--expert", self.expert, EXPERTS), ("--clock", self.clock, tuple(CLOCKS))):
             if value not in allowed:
@@ -188,13 +187,12 @@ class PlayApp:
             if not cfg.resume or reuse.cfg.run_record() != cfg.run_record():
                 raise ValueError("PlayApp(reuse=...): allowed only with resume=True, for the same session")
             self.game, self.scfg, self.session = reuse.game, reuse.scfg, reuse.session
-            self.hp_kwargs = reuse.hp_kwargs
+            self.hp_kwargs, self.not_table4 = reuse.hp_kwargs, reuse.not_table4
             self.gate, self._evaluate = reuse.gate, reuse._evaluate
         else:
             self.game = shared_game(cfg.env)
-            static, self.hp_kwargs = session_settings(cfg.env, cfg.method, cfg.preset, self.sizes,
-                                                      cfg.session_overrides, cfg.hyper_overrides)
-            self.scfg, hp, self.session = build_session(self.game, cfg.method, static, self.hp_kwargs)
+            self.scfg, hp, self.hp_kwargs, self.not_table4, self.session = build_session(
+                self.game, cfg.method, cfg.preset, cfg.seed, self.sizes, cfg.session_overrides, cfg.hyper_overrides)
             self.gate = HostGate(self.session, hp, k_gate, person=self.person_gate)
             self._evaluate = None
 
@@ -557,11 +555,11 @@ class PlayApp:
             self._finish()
 
     def _row(self, m) -> dict:
-        from experiments.benchmark import to_lists
-        row = to_lists(jax.tree.map(lambda x: np.asarray(x)[None], m))
-        row["person_drive_s"] = [round(self.totals["drive_s"], 6)]
-        row["person_watch_s"] = [round(self.totals["watch_s"], 6)]
-        return row
+        """The round's metrics (``gate_server.metrics_to_json``: what every host-side command
+        writes) and the person's time so far."""
+        from rnd_dagger_jax.gate_server import metrics_to_json
+        return {**metrics_to_json(m), "person_drive_s": round(self.totals["drive_s"], 6),
+                "person_watch_s": round(self.totals["watch_s"], 6)}
 
     def _finish(self) -> None:
         paths = figures.write_figures(self.cfg.out)
@@ -637,14 +635,13 @@ class PlayApp:
     def write_metrics(self) -> pathlib.Path:
         """``metrics.json``: the benchmark's schema (``config``, ``iterations`` with one seed)
         and this session's ``play`` block (wall-clock figures, files)."""
-        from experiments.benchmark import _config_record, device_name, versions
+        from experiments.runner import host_results
         cfg, t = self.cfg, self.totals
-        config = _config_record(self.scfg, self.hp_kwargs)
-        config["method"] = cfg.method
-        res = {
-            "env": cfg.env, "method": cfg.method, "preset": cfg.preset, "seeds": 1, "seed_numbers": [cfg.seed],
-            "config": config, "jax_version": jax.__version__, "versions": versions(), "device": device_name(),
-            "wall_time_s": self.clock.now(), "warnings": self.warnings, "iterations": self.iterations,
+        res = host_results.result(cfg.env, cfg.method, cfg.preset, cfg.seed, self.scfg, self.hp_kwargs,
+                                  self.not_table4, self.iterations, self.clock.now(), warnings=self.warnings)
+        for row, r in zip(res["iterations"], self.iterations):
+            row["person_drive_s"], row["person_watch_s"] = [r["person_drive_s"]], [r["person_watch_s"]]
+        res.update({
             "play": {
                 "expert": cfg.expert, "clock": "virtual" if self.clock.virtual else "real",
                 "speedup": cfg.speedup, "countdown_s": cfg.countdown, "evaluated": self._evaluate is not None,
@@ -660,7 +657,7 @@ class PlayApp:
                         "every frame; RND-DAgger: the frames driven and the countdowns before them); "
                         "frame records: one JSON line per frame",
             },
-        }
+        })
         return write_json(cfg.out / "metrics.json", res)
 
     # --- the picture ---------------------------------------------------------------------
@@ -705,9 +702,10 @@ class PlayApp:
         marked = sum(e["outcome"].startswith("marked") for e in self.episodes)
         wins = sum(e["outcome"] in ("success", "marked_success") for e in self.episodes)
         lines.append(f"Episodes {len(self.episodes)} ({wins} successful, {marked} marked)")
-        if self.iterations and self.iterations[-1]["task_performance"][0] is not None:
+        tp = self.iterations[-1]["task_performance"] if self.iterations else None
+        if tp is not None and math.isfinite(tp):
             last = self.iterations[-1]
-            lines.append(f"Policy alone: {self.scfg.task_metric} {last['task_performance'][0]:.2f} "
+            lines.append(f"Policy alone: {self.scfg.task_metric} {tp:.2f} "
                          f"(after round {last['iteration']})")
         ft = self._frame_times
         rate = (len(ft) - 1) / (ft[-1] - ft[0]) if len(ft) > 1 and ft[-1] > ft[0] else 0.0

@@ -15,7 +15,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from experiments.play_app.controls import pygame_module
+from experiments.runner.play.controls import pygame_module
 
 WINDOW = (1120, 680)
 MAP_SIZE = 680
@@ -139,7 +139,7 @@ class MazeMap:
 
 
 def make_map(game):
-    """The static map of ``game`` (a ``play_app.game.Game``)."""
+    """The static map of ``game`` (a ``play.game.Game``)."""
     if game.name == "racecar":
         return TrackMap(game.env.track)
     p = game.env.params

@@ -22,7 +22,7 @@ import numpy as np
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-DEFAULT_KEYS = pathlib.Path(__file__).resolve().parent.parent / "play_keys.toml"
+DEFAULT_KEYS = pathlib.Path(__file__).resolve().parents[2] / "play_keys.toml"
 ENV_ACTIONS = {
     "racecar": ("forward", "backward", "left", "right"),
     "maze": ("forward", "backward", "strafe_left", "strafe_right", "turn_left", "turn_right"),
