@@ -198,7 +198,7 @@ class HostGate:
     def _fresh(self, key) -> HostState:
         cfg, ro = self.cfg, self.session.rollout
         k_pol, k_rnd, key = jax.random.split(key, 3)
-        parts = self.session.new_learner(self.hp, k_pol, k_rnd)
+        parts = jax.jit(self.session.new_learner)(self.hp, k_pol, k_rnd)  # one program, not op by op
         d = parts.buffer.obs.shape[1]
         h = cfg.history_length + 1
         f = jnp.zeros((), bool)
@@ -465,7 +465,8 @@ class HostGate:
             bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds)
         m = jax.device_get(m)
         # the next round starts a fresh episode: the host passes first=True (or the gate does)
-        self.state = s.replace(round=RoundStats.zeros(), observed=False, last_label=False)
+        no = jnp.zeros((), bool)  # arrays, not Python bools: the next observe reuses its compile
+        self.state = s.replace(round=RoundStats.zeros(), observed=no, last_label=no)
         for msg in round_warnings(int(m.iteration), self.cfg, self.hp,
                                   jax.tree.map(lambda x: np.asarray(x)[None], m)):
             if "step cap" in msg:  # the host has no step cap: say what it did close

@@ -251,3 +251,19 @@ def test_an_episode_ended_with_a_label_pending_drops_it_and_goes_on():
     gate.record(np.ones(4), np.zeros(2))
     assert gate.end_episode() is False
     assert gate.round_labels == 1 and int(gate.state.episode) == 1
+
+
+def test_a_closed_round_leaves_arrays_so_observe_compiles_once_and_load_accepts_it(tmp_path):
+    session = make_session(ENV, EXPERT, config("rnd_dagger"), HP)
+    gate = HostGate(session, HP, jax.random.key(1))
+    run_rounds(gate)  # D0, fitted: end_round has replaced the state
+    assert all(hasattr(x, "shape") for x in jax.tree.leaves(gate.state))
+    n = gate._observe._cache_size()
+    obs = np.asarray(ENV.reset(jax.random.key(2)).obs)
+    d = gate.observe(obs, first=True)
+    if d.label:
+        gate.record(obs, np.zeros(2))
+    gate.observe(obs + 0.01)
+    assert gate._observe._cache_size() == n + 1  # the collection phase's one program
+    path = gate.save(tmp_path / "g.npz")
+    HostGate(session, HP, jax.random.key(2)).load(path)

@@ -513,7 +513,6 @@ class PlayApp:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             m = self.gate.end_round()
-        self._strong_state()
         if self._evaluate is not None:
             s = self.gate.state
             key = jax.random.fold_in(self.k_eval, int(m.iteration))
@@ -598,20 +597,11 @@ class PlayApp:
                       f"D = {self.gate.dataset_size}")
         return folder
 
-    def _strong_state(self) -> None:
-        """Work-around for ``HostGate.end_round``, which leaves two leaves of its state
-        (``observed``, ``last_label``) as Python bools: as arrays again, the next
-        ``observe`` is not compiled a second time, and ``load`` (which reads the shapes of
-        the current state) accepts the state."""
-        self.gate.state = jax.tree.map(lambda x: jax.numpy.asarray(x) if isinstance(x, bool) else x,
-                                       self.gate.state)
-
     def _restore(self) -> bool:
         folder = self.checkpoints.latest()
         if folder is None:
             self._say("--resume: no checkpoint yet; starting from the beginning")
             return False
-        self._strong_state()
         self.gate.load(folder / "gate.npz")
         treedef = jax.tree.structure(self.game.state_template())
         with np.load(folder / "env.npz") as z:

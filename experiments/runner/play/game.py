@@ -139,5 +139,4 @@ def build_session(game: Game, method: str, preset: str, seed: int, sizes: Sizes,
                      n_iterations=sizes.rounds, max_steps_per_iteration=None, **(session_overrides or {}))
     cfg, hp, dynamic, not_table4 = host_results.settings(game.name, method, preset, seed, overrides, hyper_overrides)
     session = make_session(game.env, game.expert, cfg, hp)
-    # the fresh learner in one compiled call (HostGate builds it; op by op it takes seconds)
-    return cfg, hp, dynamic, not_table4, session._replace(new_learner=jax.jit(session.new_learner))
+    return cfg, hp, dynamic, not_table4, session
