@@ -11,8 +11,8 @@ another in this process), ``torch_threads`` (None: torch's default) and ``scratc
 read (``SPEC_KEYS``); a missing or unknown one is an error, so that no part of the matched
 workload is silently dropped. ``OUT.json`` gets, per seed, the session's wall time (setup:
 venv, policies and trainer; train: ``SimpleDAggerTrainer.train``), the labels each round
-saved and the gradient steps each round's ``BC.train`` took (counted, not assumed), the
-time spent in BC per round, and the versions it ran on.
+saved and the gradient steps each round's ``BC.train`` took (counted, not assumed), the time
+of each round's update (reading its demonstration files back, then BC), and the versions.
 """
 
 from __future__ import annotations
@@ -117,14 +117,14 @@ def run_session(spec: dict, seed: int) -> dict:
         beta_schedule=dagger.ExponentialBetaSchedule(spec["beta_schedule"]["decay"]))
 
     steps = []
-    bc_s = []
+    update_s = []
     original = trainer.extend_and_update
 
-    def timed_update(kwargs):  # BC's share of each round, and its gradient steps, counted
+    def timed_update(kwargs):  # a round's update (read its demonstrations back, BC), timed
         steps.append(0)
         t = time.perf_counter()
         out = original(kwargs)
-        bc_s.append(time.perf_counter() - t)
+        update_s.append(time.perf_counter() - t)
         return out
 
     def count_step():
@@ -145,7 +145,7 @@ def run_session(spec: dict, seed: int) -> dict:
     labels = _labels_per_round(scratch)
     venv.close()
     return {"seed": seed, "setup_s": t1 - t0, "train_s": t2 - t1, "session_s": t2 - t0,
-            "labels_per_round": labels, "grad_steps_per_round": steps, "bc_s_per_round": bc_s,
+            "labels_per_round": labels, "grad_steps_per_round": steps, "update_s_per_round": update_s,
             "rounds": len(steps)}
 
 
