@@ -42,8 +42,8 @@ XLA options (``benchmark.COMPILER_OPTIONS``); "with compilation" is that plus th
 call, "run" a call of the compiled executable. The peer: the worker
 (``experiments/imitation_worker.py``, run by the peer's venv) times each session from
 making its venv to the end of ``train``; "sequential" runs the seeds one after another in
-one process (torch's own thread count), "processes" starts one process per seed at once
-(each with cores / seeds torch threads, at least 1) and is timed from the first start to the
+one process (torch's own thread count unless ``--peer-torch-threads``), "processes" starts
+one process per seed at once (each with cores / seeds torch threads, at least 1) and is timed from the first start to the
 last exit, imports included. Per seed-session: wall time / seeds; labelled steps per second:
 seeds x K x T / wall time; the ratio: the peer's seconds per seed-session over ours, both of
 the same repetition. The load averages (``os.getloadavg``) before and after each
@@ -338,17 +338,21 @@ def ensure_peer_venv(venv: pathlib.Path, torch_req: str = PEER_TORCH) -> dict:
     return {"venv": str(venv), "created": True, "requirements": reqs, "setup_s": time.perf_counter() - t0}
 
 
-def run_peer(venv: pathlib.Path, spec: dict, seeds: Sequence[int], mode: str, folder: pathlib.Path) -> dict:
-    """The peer's ``seeds`` sessions: ``sequential`` in one worker process, or ``processes``:
-    one worker per seed, all started at once. Returns the wall time and the workers' reports."""
+def run_peer(venv: pathlib.Path, spec: dict, seeds: Sequence[int], mode: str, folder: pathlib.Path,
+             torch_threads: Optional[int] = None) -> dict:
+    """The peer's ``seeds`` sessions: ``sequential`` in one worker process (``torch_threads``
+    torch threads; None: torch's own count), or ``processes``: one worker per seed, all
+    started at once, each with cores / seeds threads (at least 1) unless ``torch_threads``
+    is given. Returns the wall time and the workers' reports."""
     if mode not in PEER_MODES:
         raise ValueError(f"peer mode {mode!r}; allowed: {', '.join(PEER_MODES)}")
     folder.mkdir(parents=True, exist_ok=True)
     scratch = folder / "scratch"
     if mode == "sequential":
-        groups, threads = [list(seeds)], None
+        groups, threads = [list(seeds)], torch_threads
     else:
-        groups, threads = [[s] for s in seeds], max(1, (os.cpu_count() or 1) // len(seeds))
+        groups = [[s] for s in seeds]
+        threads = torch_threads or max(1, (os.cpu_count() or 1) // len(seeds))
     procs = []
     t0 = time.perf_counter()
     for i, group in enumerate(groups):
@@ -473,6 +477,9 @@ def parse_args(argv=None):
     ap.add_argument("--no-peer", action="store_true", help="ours alone")
     ap.add_argument("--peer-venv", type=pathlib.Path, default=REPO / ".peer-venv")
     ap.add_argument("--peer-torch", default=PEER_TORCH, help="the peer's torch requirement")
+    ap.add_argument("--peer-torch-threads", type=int, default=None,
+                    help="torch threads of each peer worker (default: torch's own count when "
+                         "sequential, cores / seeds with processes)")
     ap.add_argument("--compiler-options", default="default", help="default (benchmark.COMPILER_OPTIONS) or none")
     ap.add_argument("--out", type=pathlib.Path, default=None)
     args = ap.parse_args(argv)
@@ -488,6 +495,8 @@ def parse_args(argv=None):
     from experiments import cli
     cli.check_positive("--seeds", args.seeds)
     cli.check_positive("--repetitions", args.repetitions)
+    if args.peer_torch_threads is not None:
+        cli.check_positive("--peer-torch-threads", args.peer_torch_threads)
     cli.check_choice("--compiler-options", args.compiler_options, ("default", "none"))
     if args.seeds_list is None:
         args.seeds_list = str(args.seeds) if args.tiny else "1,8,64,256"
@@ -585,15 +594,15 @@ def measure(args) -> int:
             if mode is None:
                 continue
             rec = measured("peer", lambda: run_peer(args.peer_venv, spec, range(args.seeds), mode,
-                                                    out / "peer" / f"rep{r}-{mode}"),
+                                                    out / "peer" / f"rep{r}-{mode}", args.peer_torch_threads),
                            repetition=r)
             result["versions"]["peer"] = rec["versions"]
+            records.append(rec)
+            save()
             print_row(f"peer {mode}", rec, w)
             for row in ratio_rows(records, w):
                 if row["repetition"] == r and row["peer_mode"] == mode:
                     print(f"  {'':<34} ratio peer / ours ({row['ours']}): {row['ratio']:.2f}x", flush=True)
-            records.append(rec)
-            save()
     # ours against seeds: one vmapped call per seed count
     for n in args.seeds_list:
         if n == args.seeds:

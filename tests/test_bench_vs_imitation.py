@@ -97,6 +97,7 @@ def test_a_workload_that_cannot_match_is_refused(change, message):
     (["--peer-modes", "threads"], "--peer-modes: 'threads' not allowed; allowed: sequential, processes"),
     (["--seeds-list", "1,x"], "--seeds-list '1,x': allowed: comma-separated ints >= 1"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+    (["--peer-torch-threads", "0"], "--peer-torch-threads 0: allowed values are integers >= 1"),
     (["--no-peer", "--peer-modes", ""], None),  # ours alone needs no peer mode: accepted
 ])
 def test_bad_flags_exit_2_before_anything_runs(argv, message, capsys):
