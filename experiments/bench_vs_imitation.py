@@ -42,11 +42,14 @@ XLA options (``benchmark.COMPILER_OPTIONS``); "with compilation" is that plus th
 call, "run" a call of the compiled executable. The peer: the worker
 (``experiments/imitation_worker.py``, run by the peer's venv) times each session from
 making its venv to the end of ``train``; "sequential" runs the seeds one after another in
-one process (torch's own thread count unless ``--peer-torch-threads``), "processes" starts
-one process per seed at once (each with cores / seeds torch threads, at least 1) and is timed from the first start to the
-last exit, imports included. Per seed-session: wall time / seeds; labelled steps per second:
-seeds x K x T / wall time; the ratio: the peer's seconds per seed-session over ours, both of
-the same repetition. The load averages (``os.getloadavg``) before and after each
+one process, "processes" starts one process per seed at once and is timed from the first
+start to the last exit, imports included; every worker runs torch on one thread
+(``--peer-torch-threads``, 0: torch's own count, 2 here): with other jobs on the two cores,
+torch's two threads made the same 250-step BC update take 3 to 73 s (median 32 s) where one
+thread takes 4 s (BENCHMARKS.md). Per seed-session: wall time / seeds; labelled steps per
+second: seeds x K x T / wall time; the ratio: the peer's seconds per seed-session over ours'
+(ours' run just before the peer's, and ours with compilation: its compile and first call).
+The load averages (``os.getloadavg``) before and after each
 measurement are recorded beside it.
 
 The peer is not a dependency of the project: ``ensure_peer_venv`` makes its own venv
@@ -339,20 +342,19 @@ def ensure_peer_venv(venv: pathlib.Path, torch_req: str = PEER_TORCH) -> dict:
 
 
 def run_peer(venv: pathlib.Path, spec: dict, seeds: Sequence[int], mode: str, folder: pathlib.Path,
-             torch_threads: Optional[int] = None) -> dict:
-    """The peer's ``seeds`` sessions: ``sequential`` in one worker process (``torch_threads``
-    torch threads; None: torch's own count), or ``processes``: one worker per seed, all
-    started at once, each with cores / seeds threads (at least 1) unless ``torch_threads``
-    is given. Returns the wall time and the workers' reports."""
+             torch_threads: int = 1) -> dict:
+    """The peer's ``seeds`` sessions: ``sequential`` in one worker process, or ``processes``:
+    one worker per seed, all started at once; each worker with ``torch_threads`` torch
+    threads (0: torch's own count). Returns the wall time and the workers' reports."""
     if mode not in PEER_MODES:
         raise ValueError(f"peer mode {mode!r}; allowed: {', '.join(PEER_MODES)}")
     folder.mkdir(parents=True, exist_ok=True)
     scratch = folder / "scratch"
     if mode == "sequential":
-        groups, threads = [list(seeds)], torch_threads
+        groups = [list(seeds)]
     else:
         groups = [[s] for s in seeds]
-        threads = torch_threads or max(1, (os.cpu_count() or 1) // len(seeds))
+    threads = None if torch_threads == 0 else torch_threads
     procs = []
     t0 = time.perf_counter()
     for i, group in enumerate(groups):
@@ -434,22 +436,23 @@ def per_session(rec: dict, w: Workload) -> dict:
 
 
 def ratio_rows(records: list, w: Workload) -> list:
-    """Per repetition, ours (with compilation and run only) against each peer mode: the
-    peer's seconds per seed-session over ours (how many times faster ours is)."""
+    """Each peer record against ours: the peer's seconds per seed-session over ours (how many
+    times faster ours is), for ours' run just before it (same repetition) and for ours with
+    compilation (the compile and first call of the same seed count)."""
     rows = []
     for rec in records:
         if rec["kind"] != "peer":
             continue
+        peer_s = per_session(rec, w)["s_per_session"]
         ours = [r for r in records if r["kind"] == "ours" and r["repetition"] == rec["repetition"]
                 and r["before_peer"] == rec["mode"]]
+        first = [r for r in records if r["kind"] == "ours" and r.get("first_call") and r["seeds"] == rec["seeds"]]
         for o in ours:
-            peer_s, ours_s = per_session(rec, w)["s_per_session"], per_session(o, w)["s_per_session"]
             rows.append({"repetition": rec["repetition"], "peer_mode": rec["mode"], "ours": "run",
-                         "ratio": peer_s / ours_s})
-            if "with_compile_s" in o:
-                rows.append({"repetition": rec["repetition"], "peer_mode": rec["mode"],
-                             "ours": "with compilation",
-                             "ratio": peer_s / (o["with_compile_s"] / o["seeds"])})
+                         "ratio": peer_s / per_session(o, w)["s_per_session"]})
+        for o in first[:1]:
+            rows.append({"repetition": rec["repetition"], "peer_mode": rec["mode"], "ours": "with compilation",
+                         "ratio": peer_s / (o["with_compile_s"] / o["seeds"])})
     return rows
 
 
@@ -477,9 +480,8 @@ def parse_args(argv=None):
     ap.add_argument("--no-peer", action="store_true", help="ours alone")
     ap.add_argument("--peer-venv", type=pathlib.Path, default=REPO / ".peer-venv")
     ap.add_argument("--peer-torch", default=PEER_TORCH, help="the peer's torch requirement")
-    ap.add_argument("--peer-torch-threads", type=int, default=None,
-                    help="torch threads of each peer worker (default: torch's own count when "
-                         "sequential, cores / seeds with processes)")
+    ap.add_argument("--peer-torch-threads", type=int, default=1,
+                    help="torch threads of each peer worker (default 1; 0: torch's own count)")
     ap.add_argument("--compiler-options", default="default", help="default (benchmark.COMPILER_OPTIONS) or none")
     ap.add_argument("--out", type=pathlib.Path, default=None)
     args = ap.parse_args(argv)
@@ -495,8 +497,9 @@ def parse_args(argv=None):
     from experiments import cli
     cli.check_positive("--seeds", args.seeds)
     cli.check_positive("--repetitions", args.repetitions)
-    if args.peer_torch_threads is not None:
-        cli.check_positive("--peer-torch-threads", args.peer_torch_threads)
+    if args.peer_torch_threads < 0:
+        raise ValueError(f"--peer-torch-threads {args.peer_torch_threads}: allowed: an int >= 0 "
+                         "(0: torch's own count)")
     cli.check_choice("--compiler-options", args.compiler_options, ("default", "none"))
     if args.seeds_list is None:
         args.seeds_list = str(args.seeds) if args.tiny else "1,8,64,256"
@@ -567,11 +570,12 @@ def measure(args) -> int:
     compiled = {}
 
     def ours_compiled(n):
-        if n not in compiled:
-            exe, hp, keys, times = compile_ours(w, n, options)
-            compiled[n] = (exe, hp, keys, times)
-            return exe, hp, keys, times
-        return compiled[n][:3] + (None,)
+        """``(executable, hp, keys, compile times)``; the times only on the first request."""
+        if n in compiled:
+            return compiled[n] + (None,)
+        exe, hp, keys, times = compile_ours(w, n, options)
+        compiled[n] = (exe, hp, keys)
+        return exe, hp, keys, times
 
     def ours_once(n, repetition, before_peer):
         exe, hp, keys, times = ours_compiled(n)

@@ -97,7 +97,7 @@ def test_a_workload_that_cannot_match_is_refused(change, message):
     (["--peer-modes", "threads"], "--peer-modes: 'threads' not allowed; allowed: sequential, processes"),
     (["--seeds-list", "1,x"], "--seeds-list '1,x': allowed: comma-separated ints >= 1"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
-    (["--peer-torch-threads", "0"], "--peer-torch-threads 0: allowed values are integers >= 1"),
+    (["--peer-torch-threads", "-1"], "--peer-torch-threads -1: allowed: an int >= 0 (0: torch's own count)"),
     (["--no-peer", "--peer-modes", ""], None),  # ours alone needs no peer mode: accepted
 ])
 def test_bad_flags_exit_2_before_anything_runs(argv, message, capsys):
@@ -112,16 +112,18 @@ def test_ratios_are_the_peers_seconds_per_session_over_ours():
     w = bvi.Workload()
     recs = [
         {"kind": "ours", "repetition": 1, "before_peer": "sequential", "wall_s": 40.0, "seeds": 8,
-         "with_compile_s": 200.0},
+         "first_call": True, "with_compile_s": 200.0},
         {"kind": "peer", "repetition": 1, "mode": "sequential", "wall_s": 800.0, "seeds": 8},
         {"kind": "ours", "repetition": 1, "before_peer": "processes", "wall_s": 50.0, "seeds": 8},
         {"kind": "peer", "repetition": 1, "mode": "processes", "wall_s": 400.0, "seeds": 8},
-        {"kind": "ours", "repetition": 0, "before_peer": None, "wall_s": 300.0, "seeds": 64},
+        {"kind": "ours", "repetition": 0, "before_peer": None, "wall_s": 300.0, "seeds": 64,
+         "first_call": True, "with_compile_s": 500.0},  # another seed count: in no ratio
     ]
     rows = {(r["peer_mode"], r["ours"]): r["ratio"] for r in bvi.ratio_rows(recs, w)}
     assert rows == {("sequential", "run"): pytest.approx(20.0),
                     ("sequential", "with compilation"): pytest.approx(4.0),
-                    ("processes", "run"): pytest.approx(8.0)}
+                    ("processes", "run"): pytest.approx(8.0),
+                    ("processes", "with compilation"): pytest.approx(2.0)}
     assert bvi.per_session(recs[1], w) == {"s_per_session": 100.0, "labels_per_s": pytest.approx(160.0)}
 
 
