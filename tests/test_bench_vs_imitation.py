@@ -68,6 +68,9 @@ def test_whole_episode_labels_is_imitations_rule(min_timesteps, min_episodes, n_
 def test_the_worker_reads_every_field_of_the_spec():
     given = set(bvi.peer_spec(bvi.Workload())) | {"seeds", "torch_threads", "scratch_dir"}
     assert given == set(imitation_worker.SPEC_KEYS)
+    import inspect
+    source = inspect.getsource(imitation_worker)
+    assert [k for k in imitation_worker.SPEC_KEYS if f'spec["{k}"]' not in source] == []
     full = {k: None for k in imitation_worker.SPEC_KEYS}
     full.update(beta_schedule={"kind": "exponential", "decay": 0.7}, evaluation="off")
     imitation_worker.check_spec(full)
