@@ -40,7 +40,7 @@ Timing. Ours: the vmapped session is traced, lowered and compiled ahead of time 
 persistent compilation cache is turned off, so every compile is cold), with the benchmark's
 XLA options (``benchmark.COMPILER_OPTIONS``); "with compilation" is that plus the first
 call, "run" a call of the compiled executable. The peer: the worker
-(``experiments/imitation_worker.py``, run by the peer's venv) times each session from
+(``experiments/runner/imitation_worker.py``, run by the peer's venv) times each session from
 making its venv to the end of ``train``; "sequential" runs the seeds one after another in
 one process, "processes" starts one process per seed at once and is timed from the first
 start to the last exit, imports included; every worker runs torch on one thread
@@ -80,7 +80,7 @@ import time
 from typing import Optional, Sequence, Tuple
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-WORKER = pathlib.Path(__file__).resolve().parent / "imitation_worker.py"
+WORKER = pathlib.Path(__file__).resolve().parent / "runner" / "imitation_worker.py"
 
 # The peer's packages, pinned to the versions measured (BENCHMARKS.md). imitation 1.0.1
 # requires gymnasium 0.29 (HalfCheetah-v4; v5 came with gymnasium 1.0) and
@@ -494,7 +494,7 @@ def parse_args(argv=None):
         over["grad_steps_per_round"] = args.grad_steps
     args.workload = dataclasses.replace(base, **over)
     args.peer = not (args.tiny or args.no_peer)
-    from experiments import cli
+    from experiments.runner import cli
     cli.check_positive("--seeds", args.seeds)
     cli.check_positive("--repetitions", args.repetitions)
     if args.peer_torch_threads < 0:
@@ -520,7 +520,7 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    from experiments import cli
+    from experiments.runner import cli
     return cli.main(parse_args, body, argv)
 
 

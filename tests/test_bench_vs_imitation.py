@@ -8,7 +8,7 @@ import json
 import pytest
 
 from experiments import bench_vs_imitation as bvi
-from experiments import imitation_worker
+from experiments.runner import imitation_worker
 
 
 def test_the_two_sides_match_on_the_issue_workload():

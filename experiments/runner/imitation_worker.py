@@ -3,7 +3,7 @@ library, timed. It runs in the peer's own virtual environment (torch, imitation,
 with MuJoCo; see ``bench_vs_imitation.PEER_REQUIREMENTS``), never in the project's, and
 imports nothing of the project: everything it needs comes in a JSON spec.
 
-    .peer-venv/bin/python experiments/imitation_worker.py SPEC.json OUT.json
+    .peer-venv/bin/python experiments/runner/imitation_worker.py SPEC.json OUT.json
 
 ``SPEC.json`` is ``bench_vs_imitation.peer_spec(...)`` plus ``seeds`` (run one after
 another in this process), ``torch_threads`` (None: torch's default) and ``scratch_dir``
