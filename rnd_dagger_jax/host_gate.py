@@ -56,7 +56,8 @@ from rnd_dagger_jax import buffer as buffer_lib
 from rnd_dagger_jax import gates, rnd, spaces
 from rnd_dagger_jax.config import ANY, HyperParams, SessionConfig, strong, validate_hyperparams, validate_triggers
 from rnd_dagger_jax.rollout import Counters, Learner, RoundStats
-from rnd_dagger_jax.session import IterationMetrics, Session, check_point, make_session, round_warnings
+from rnd_dagger_jax.session import (IterationMetrics, Session, check_point, iteration_metrics, make_session,
+                                    round_warnings)
 from rnd_dagger_jax.thresholds import Thresholds
 
 FORMAT = 1  # of the files ``save`` writes
@@ -196,7 +197,7 @@ class HostGate:
 
     # --- construction ----------------------------------------------------------------------
     def _fresh(self, key) -> HostState:
-        cfg, ro = self.cfg, self.session.rollout
+        cfg = self.cfg
         k_pol, k_rnd, key = jax.random.split(key, 3)
         parts = jax.jit(self.session.new_learner)(self.hp, k_pol, k_rnd)  # one program, not op by op
         d = parts.buffer.obs.shape[1]
@@ -292,7 +293,12 @@ class HostGate:
             s, bc_loss, rnd_loss = self.session.learn(hp, s.replace(key=key), k_learn, first=first)
             return s, bc_loss, rnd_loss
 
+        def act(s: HostState, obs):
+            learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+            return ro.policy_act_fn(learner, method, self.hp)(_Obs(obs[None]), None)[0]
+
         self._observe = jax.jit(observe, static_argnames=("initial",))
+        self._act = jax.jit(act)
         self._record = jax.jit(record)
         self._end_episode = jax.jit(end_episode, static_argnames=("initial",))
         self._learn = jax.jit(learn, static_argnames=("first",))
@@ -443,35 +449,16 @@ class HostGate:
         # before the host's frame cap): D is refitted as it is, as the vectorised session
         # does at its step cap, and the short round is warned about below
         s, bc_loss, rnd_loss = self._learn(self.hp, s, first=initial)
-        r = s.round
-        if initial:
-            r = RoundStats.zeros().replace(steps=r.steps, nonfinite_obs=r.nonfinite_obs,
-                                           labels_out_of_bounds=r.labels_out_of_bounds)
-            s = s.replace(initial_done=jnp.ones((), bool))
-        else:
-            s = s.replace(iteration=s.iteration + 1)
-        c = s.counters
-        m = IterationMetrics(
-            iteration=s.iteration, dataset_size=s.buffer.count,
-            task_performance=jnp.float32(task_performance),
-            context_switches=c.context_switches, expert_frames=c.expert_frames,
-            total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
-            env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
-            collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
-            episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
-            frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
-            nonfinite_measures=r.nonfinite_measures, nonfinite_obs=r.nonfinite_obs,
-            labels_out_of_bounds=r.labels_out_of_bounds, nonfinite_returns=jnp.int32(nonfinite_returns),
-            bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds)
+        r = s.round.of_initial_dataset() if initial else s.round
+        s = s.replace(initial_done=jnp.ones((), bool)) if initial else s.replace(iteration=s.iteration + 1)
+        m = iteration_metrics(s, (jnp.float32(task_performance), jnp.int32(nonfinite_returns)), r,
+                              bc_loss, rnd_loss)
         m = jax.device_get(m)
         # the next round starts a fresh episode: the host passes first=True (or the gate does)
         no = jnp.zeros((), bool)  # arrays, not Python bools: the next observe reuses its compile
         self.state = s.replace(round=RoundStats.zeros(), observed=no, last_label=no)
         for msg in round_warnings(int(m.iteration), self.cfg, self.hp,
-                                  jax.tree.map(lambda x: np.asarray(x)[None], m)):
-            if "step cap" in msg:  # the host has no step cap: say what it did close
-                msg = (f"round {int(m.iteration)}: closed with {int(m.labels_added)}/"
-                       f"{self.cfg.samples_per_iteration} labels (the quota was not filled)")
+                                  jax.tree.map(lambda x: np.asarray(x)[None], m), host=True):
             warnings.warn(msg, RuntimeWarning, stacklevel=2)
         return m
 
@@ -479,16 +466,6 @@ class HostGate:
         """The learner's action alone (evaluation in the host's env); changes nothing."""
         obs = _vector(obs, self.state.last_obs.shape[0], "act: obs")
         return np.asarray(self._act(self.state, jnp.asarray(obs)))
-
-    @property
-    def _act(self):
-        if not hasattr(self, "_act_fn"):
-            ro, method, hp = self.session.rollout, self.method, self.hp
-            def act(s, obs):
-                learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
-                return ro.policy_act_fn(learner, method, hp)(_Obs(obs[None]), None)[0]
-            self._act_fn = jax.jit(act)
-        return self._act_fn
 
     # --- save / load -------------------------------------------------------------------------
     def _meta(self) -> dict:

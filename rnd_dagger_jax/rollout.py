@@ -93,6 +93,12 @@ class RoundStats:
         z = jnp.zeros((), jnp.int32)
         return RoundStats(z, z, z, z, z, z, z, z, z, z)
 
+    def of_initial_dataset(self) -> "RoundStats":
+        """What iteration 0's metrics report of D0's collection: its steps, non-finite
+        observations and out-of-bounds labels (D0 is not a round: the rest is zero)."""
+        return RoundStats.zeros().replace(steps=self.steps, nonfinite_obs=self.nonfinite_obs,
+                                          labels_out_of_bounds=self.labels_out_of_bounds)
+
 
 class Frame(NamedTuple):
     """What one frame emits, ``[B, ...]`` each."""

@@ -79,6 +79,25 @@ class IterationMetrics:
     thresholds: thresholds.Thresholds
 
 
+def iteration_metrics(s, perf, r: RoundStats, bc_loss, rnd_loss) -> IterationMetrics:
+    """An iteration's metrics from a state with ``iteration``, ``buffer``, ``counters`` and
+    ``thresholds`` (a ``SessionState``, the host-side gate's ``HostState``), ``perf`` =
+    ``(task performance, non-finite evaluation returns)`` and the round's ``RoundStats``."""
+    c = s.counters
+    return IterationMetrics(
+        iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf[0],
+        context_switches=c.context_switches, expert_frames=c.expert_frames,
+        total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
+        env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
+        collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
+        episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
+        frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
+        nonfinite_measures=r.nonfinite_measures, nonfinite_obs=r.nonfinite_obs,
+        labels_out_of_bounds=r.labels_out_of_bounds, nonfinite_returns=perf[1],
+        bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
+    )
+
+
 class LearnerParts(NamedTuple):
     """What a learner is before any data: what ``learn`` fits (fields of ``SessionState``)."""
 
@@ -236,21 +255,6 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
 
-    def metrics_of(s: SessionState, perf, r: RoundStats, bc_loss, rnd_loss) -> IterationMetrics:
-        c = s.counters
-        return IterationMetrics(
-            iteration=s.iteration, dataset_size=s.buffer.count, task_performance=perf[0],
-            context_switches=c.context_switches, expert_frames=c.expert_frames,
-            total_expert_time=c.total_expert_time, watched_frames=c.watched_frames,
-            env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
-            collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
-            episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
-            frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
-            nonfinite_measures=r.nonfinite_measures, nonfinite_obs=r.nonfinite_obs,
-            labels_out_of_bounds=r.labels_out_of_bounds, nonfinite_returns=perf[1],
-            bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
-        )
-
     def new_learner(hp: HyperParams, k_policy: jax.Array, k_rnd: jax.Array) -> LearnerParts:
         """The learner before any data: fresh policy members and RND, identity statistics,
         zero thresholds, an empty buffer of ``cfg.buffer_capacity`` rows."""
@@ -280,9 +284,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
         s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
         perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        d0_stats = RoundStats.zeros().replace(steps=d0_round.steps, nonfinite_obs=d0_round.nonfinite_obs,
-                                              labels_out_of_bounds=d0_round.labels_out_of_bounds)
-        return s, metrics_of(s, perf, d0_stats, bc_loss, rnd_loss)
+        return s, iteration_metrics(s, perf, d0_round.of_initial_dataset(), bc_loss, rnd_loss)
 
     def iterate(hp: HyperParams, s: SessionState):
         k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
@@ -304,7 +306,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
         s = s.replace(iteration=s.iteration + 1)
         perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
-        return s, metrics_of(s, perf, r, bc_loss, rnd_loss)
+        return s, iteration_metrics(s, perf, r, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):
         s, m0 = init(hp, key)
@@ -328,7 +330,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         _, eval_keys = jax.lax.scan(round_key, s0.key, None, length=cfg.n_iterations)
         act = ro.policy_act_fn(learner_of(s0), method, hp)
         perf = jax.vmap(lambda k: ro.evaluate_counted(act, k))(eval_keys)
-        rounds = jax.vmap(lambda i, p, q: metrics_of(s0.replace(iteration=i), (p, q), RoundStats.zeros(),
+        rounds = jax.vmap(lambda i, p, q: iteration_metrics(s0.replace(iteration=i), (p, q), RoundStats.zeros(),
                                                      m0.bc_loss, m0.rnd_loss))(
             jnp.arange(1, cfg.n_iterations + 1, dtype=jnp.int32), *perf)
         first = m0.replace(thresholds=s0.thresholds)
@@ -385,11 +387,13 @@ def check_point(hp: HyperParams, caller: str = "run_seeds") -> None:
                 "For a grid of points, call rnd_dagger_jax.grid.run_grid(session, grid.stack(points), keys)")
 
 
-def round_warnings(i: int, cfg: SessionConfig, hp: HyperParams, m: IterationMetrics) -> list:
+def round_warnings(i: int, cfg: SessionConfig, hp: HyperParams, m: IterationMetrics,
+                   host: bool = False) -> list:
     """Host-side messages for what went wrong in round ``i`` (``m``: its metrics,
     ``[S]`` leaves, already computed): a quota not filled at the step cap, labels refused
     as non-finite, labels out of the action space, non-finite observations, measures or
-    evaluation returns. Empty when the round is clean."""
+    evaluation returns. Empty when the round is clean. ``host``: the round was closed by a
+    host-side loop (``host_gate.HostGate``), which has no step cap: the message says so."""
     out = []
     n = int(np.shape(m.labels_added)[0])
     method = cfg.method if cfg.method != ANY else METHODS[int(hp.method)]
@@ -400,9 +404,12 @@ def round_warnings(i: int, cfg: SessionConfig, hp: HyperParams, m: IterationMetr
         if short.any():
             lo, hi = int(labels[short].min()), int(labels[short].max())
             got = f"{lo}" if lo == hi else f"{lo}-{hi}"
-            out.append(f"round {i}: {int(short.sum())} of {n} seeds stopped at the step cap "
-                       f"({cfg.step_cap} steps per env, SessionConfig.max_steps_per_iteration) with "
-                       f"{got}/{t} labels")
+            if host:
+                out.append(f"round {i}: closed with {got}/{t} labels (the quota was not filled)")
+            else:
+                out.append(f"round {i}: {int(short.sum())} of {n} seeds stopped at the step cap "
+                           f"({cfg.step_cap} steps per env, SessionConfig.max_steps_per_iteration) with "
+                           f"{got}/{t} labels")
     for field, what in (("labels_out_of_bounds", "labels outside the action space "
                                                  f"{cfg.action_space!r} (the policy cannot reach them)"),
                         ("nonfinite_obs", "frames with a non-finite observation"),
