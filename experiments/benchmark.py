@@ -78,6 +78,9 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--programs", default="auto",
                    help="an env's methods as compiled programs: split (Ensemble-DAgger apart; CPU "
                         "default) or per-env (one program; accelerator default)")
+    p.add_argument("--method-axis", default="auto",
+                   help="an env's methods in one program: map (one after another; CPU default) "
+                        "or vmap (side by side; accelerator default)")
     p.add_argument("--compiler-options", default="default",
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
                         "deterministic (those, and on a GPU XLA's deterministic ops) or none")
@@ -124,6 +127,13 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         args.preset = args.preset or ("paper" if gpu_present else "quick")
         if args.programs == "auto":
             args.programs = "per-env" if gpu_present else "split"
+    if args.method_axis not in ("auto",) + METHOD_AXES:
+        raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
+    if args.method_axis == "auto":
+        if gpu_present is None:
+            import jax
+            gpu_present = jax.default_backend() == "gpu"
+        args.method_axis = "vmap" if gpu_present else "map"
     if args.preset not in presets.PRESETS:
         raise BadInput(f"--preset {args.preset!r}: allowed: quick, paper")
     for e in envs:
@@ -177,8 +187,8 @@ def run_descriptor(args) -> dict:
     return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "first_seed": args.seed,
             "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows, "preset": args.preset,
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
-            "programs": args.programs, "compiler_options": args.compiler_options,
-            "defaults": args.defaults, "grid_choices": args.applied}
+            "programs": args.programs, "method_axis": args.method_axis,
+            "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied}
 
 
 def check_out(args, run: dict) -> None:
@@ -250,6 +260,7 @@ COMPILER_OPTIONS = {
 # GPU is not measured yet.
 DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
+METHOD_AXES = ("map", "vmap")
 DEFAULTS = ("grid", "table4")
 
 
@@ -401,9 +412,7 @@ class Program:
         import jax
         t0 = time.perf_counter()
         self.compile_parts_s = {}
-        over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
-        batched_init = jax.vmap(over_seeds(self.session.init, (None, 0)), in_axes=(0, None))
-        batched_step = jax.vmap(over_seeds(self.session.iterate, (None, 0)), in_axes=(0, 0))
+        batched_init, batched_step = over_methods(self.session, self.args.method_axis)
         init, step = self.seeds.compile(batched_init, batched_step)
         with TRACE_LOCK:
             self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
@@ -454,6 +463,7 @@ class Program:
                 "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
                 "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
+                "method_axis": self.args.method_axis,
                 "compiler_options": compiler_options(self.args.compiler_options),
                 "warnings": self.warnings.get(method, []), "iterations": iterations}
 
@@ -527,6 +537,22 @@ class Program:
         if self.bc_from:
             out["bc"] = json.loads(self.finals["bc"].read_text())
         return {m: out[m] for m in self.methods}
+
+
+def over_methods(session, method_axis: str):
+    """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
+    either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
+    of the round has its T labels) or mapped one method after another (``map``: each
+    method's seeds stop with that method's slowest seed). Both compute the same sessions;
+    ``map`` is the CPU's default, where every lane costs its share of the two cores and a
+    finished lane's frames are wasted, ``vmap`` the accelerator's, whose width is free."""
+    import jax
+    over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
+    init, iterate = over_seeds(session.init), over_seeds(session.iterate)
+    if method_axis == "vmap":
+        return jax.vmap(init, in_axes=(0, None)), jax.vmap(iterate, in_axes=(0, 0))
+    return (lambda hp, keys: jax.lax.map(lambda h: init(h, keys), hp),
+            lambda hp, state: jax.lax.map(lambda a: iterate(*a), (hp, state)))
 
 
 def bc_source(methods, dynamic) -> Optional[str]:

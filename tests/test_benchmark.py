@@ -177,6 +177,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--devices", "2"], "--devices 2: allowed 1..1 (devices visible: 1)"),
     (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env"),
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
+    (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -217,6 +218,16 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert rnd["config"]["ensemble_size"] == 3 and rnd["wall_time_shared_with"] == programs(per_env)[0]
     assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
+    # methods one after another (the CPU default, ``--method-axis map``) or side by side in
+    # one vmap: the same sessions, counts exactly, measures to float32 rounding
+    vmapped = tmp_path / "vmap"
+    assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap"]) == 0
+    assert rnd["method_axis"] == "map" and load(vmapped, "rnd_dagger")["method_axis"] == "vmap"
+    for method in ("bc", "rnd_dagger", "ensemble_dagger"):
+        for a, b in zip(load(per_env, method)["iterations"], load(vmapped, method)["iterations"]):
+            assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
+            for k, v in a["thresholds"].items():
+                np.testing.assert_allclose(b["thresholds"][k], v, rtol=1e-5)
     parts = rnd["compile_parts_s"]
     assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
     assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
