@@ -9,7 +9,7 @@ from experiments.tools import profile_iteration as prof
 
 def test_tiny_run_prints_every_phase(capsys):
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
-                      "--seeds", "2"]) == 0
+                      "--seeds", "2", "--floors"]) == 0
     out = capsys.readouterr().out
     assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds" in out
     frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
@@ -19,6 +19,13 @@ def test_tiny_run_prints_every_phase(capsys):
     for phase in ("init (D0, first fit, evaluation)", "iterate (one round)", "collect", "evaluate",
                   "learning (iterate - collect - evaluate)"):
         assert f"| {phase} |" in out, phase
+    # each phase against its floor at the same batch: 2 methods x 2 seeds = 4 lanes of 4 envs
+    assert f"collection {frames * 4 * 4} env steps executed at batch 16" in out
+    for phase in ("collect", "evaluate", "learning"):
+        row = re.search(rf"\| {phase} \| ([\d.e+-]+) \| ([\d.e+-]+) \| ([\d.]+)x \|", out)
+        assert row, phase
+        got, floor, ratio = map(float, row.groups())
+        assert floor > 0 and ratio == pytest.approx(got / floor, abs=0.006 + 0.01 * ratio)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -9,6 +9,17 @@ compiled on its own and run twice (the second run is the figure):
 - ``collect``: the round's collection alone (each lane's quota as ``iterate`` sets it);
 - ``evaluate``: the evaluation of the current learners alone.
 Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``.
+
+``--floors`` adds each phase's floor at the same batch, timed the same way (issue 20):
+- collection and evaluation: the env's bare batched step (``Rollout.step_batch``, the env's
+  own solver options, zero actions) in a ``lax.scan``, as many steps at the same batch as
+  the phase ran (collection: every lane steps until the round's slowest lane is done, so the
+  executed frames are ``max frames x lanes x B``; the labelled-only count is printed too);
+- learning: a bare jitted optax loop (Adam, the same learning rate) training the same policy
+  MLP (all members) at the same batch for the same number of steps on a fixed array, and,
+  where the program trains RND, the same for the RND predictor; thresholds and statistics
+  have no floor of their own and stay in the session's side.
+The ratio phase / floor says how far each half is from what its raw work costs.
 """
 
 from __future__ import annotations
@@ -31,6 +42,8 @@ SINGLE = ("bc", "dagger", "lazy_dagger", "hg_dagger", "rnd_dagger")
 def parse_args(argv):
     ap = cli.parser(__doc__, seeds=8)
     ap.add_argument("--methods", default=",".join(SINGLE))
+    ap.add_argument("--floors", action="store_true",
+                    help="also time each phase's floor (bare env step, bare optax loop)")
     args = ap.parse_args(argv)
     cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
     cli.check_choice("--preset", args.preset, presets.PRESETS)
@@ -90,7 +103,78 @@ def profile(args) -> int:
         share = f"{run / it:.0%}" if name in ("collect", "evaluate", "iterate (one round)") else ""
         print(f"| {name} | {first:.1f} | {run:.2f} | {share} |")
     print(f"| learning (iterate - collect - evaluate) | | {learn:.2f} | {learn / it:.0%} |")
+    if args.floors:
+        floors(args, cfg, hp, session, state, np.asarray(steps), rows, learn)
     return 0
+
+
+def floors(args, cfg, hp, session, state, steps, rows, learn_s) -> None:
+    """Print each phase against its floor (module docstring)."""
+    import optax
+    from rnd_dagger_jax import networks, rnd
+
+    ro = session.rollout
+    lanes = int(np.prod(steps.shape))  # methods x seeds
+    n_envs, e = cfg.n_envs, cfg.n_eval_episodes
+    a_shape = jax.eval_shape(lambda s: ro.expert_act_fn()(s, jax.random.key(0)),
+                             ro.reset_batch(jax.random.key(0), 1)).shape[1:]
+
+    def bare_steps(batch: int, n_steps: int):
+        """Seconds of ``n_steps`` bare batched env steps at ``batch`` (zero actions)."""
+        def run(key):
+            s0 = ro.reset_batch(key, batch)
+            a = jnp.zeros((batch,) + a_shape, jnp.float32)
+            s, _ = jax.lax.scan(lambda s, _: (ro.step_batch(s, a), None), s0, None, length=n_steps)
+            return s.obs
+        return timed(jax.jit(run), jax.random.key(1))[2]
+
+    executed = int(steps.max()) * lanes * n_envs
+    labelled = int(steps.sum()) * n_envs
+    collect_floor = bare_steps(lanes * n_envs, int(steps.max()))
+    eval_floor = bare_steps(lanes * e, cfg.eval_steps)
+
+    def bare_fit(net, in_size: int, out_size: int, members: int, lr: float, n_updates: int, batch: int):
+        """Seconds of a bare optax loop: ``lanes x members`` MLPs, ``n_updates`` Adam steps
+        of a squared error on a fixed ``[batch, in]`` array."""
+        opt = optax.adam(lr)
+        x = jax.random.normal(jax.random.key(2), (batch, in_size))
+        y = jnp.zeros((batch, out_size))
+
+        def fit(key):
+            params = jax.vmap(lambda k: net.init(k, x[0]))(jax.random.split(key, lanes * members))
+            def step(c, _):
+                p, o = c
+                g = jax.vmap(jax.grad(lambda q: jnp.mean((net.apply(q, x) - y) ** 2)))(p)
+                u, o = jax.vmap(opt.update)(g, o, p)
+                return (optax.apply_updates(p, u), o), None
+            (p, _), _ = jax.lax.scan(step, (params, jax.vmap(opt.init)(params)), None, length=n_updates)
+            return p
+        return timed(jax.jit(fit), jax.random.key(3))[2]
+
+    obs_dim = state.stats.mean.shape[-1]
+    lr = float(np.max(np.asarray(hp.bc_lr)))
+    policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
+    bc_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, cfg.n_members, lr,
+                        cfg.bc_updates, cfg.bc_batch_size)
+    rnd_floor = 0.0
+    if gates.computes_rnd(cfg):
+        _, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
+        width = rnd.input_width(rnd.input_spec(cfg), obs_dim, cfg.history_length + 1)
+        rnd_floor = bare_fit(predictor, width, cfg.rnd_out, 1, float(np.max(np.asarray(hp.rnd_lr))),
+                             cfg.rnd_updates, cfg.rnd_batch_size)
+    collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
+    print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
+          f"batch {lanes * n_envs}, {labelled} of them in lanes still collecting; evaluation "
+          f"{lanes * e * cfg.eval_steps} at batch {lanes * e}; BC {cfg.bc_updates} steps of "
+          f"{lanes * cfg.n_members} MLPs {tuple(cfg.policy_hidden)} at batch {cfg.bc_batch_size}"
+          + (f"; RND {cfg.rnd_updates} steps at batch {cfg.rnd_batch_size}" if rnd_floor else "") + ")")
+    print("| phase | session (s) | floor (s) | session / floor |")
+    print("|---|---:|---:|---:|")
+    for name, got, floor in (("collect", collect_s, collect_floor), ("evaluate", eval_s, eval_floor),
+                             ("learning", learn_s, bc_floor + rnd_floor)):
+        print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
+    print(f"collection: {executed / collect_s:,.0f} env steps/s executed against the bare step's "
+          f"{executed / collect_floor:,.0f}; learning floor = BC {bc_floor:.2f} s + RND {rnd_floor:.2f} s")
 
 
 if __name__ == "__main__":
