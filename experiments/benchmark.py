@@ -120,20 +120,20 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--compiler-options {args.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
     if args.programs not in ("auto",) + presets.PROGRAMS:
         raise BadInput(f"--programs {args.programs!r}: allowed: auto, {', '.join(presets.PROGRAMS)}")
-    if args.preset is None or args.programs == "auto":
+    if args.method_axis not in ("auto",) + METHOD_AXES:
+        raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
+    if args.preset is None or args.programs == "auto" or args.method_axis == "auto":
         if gpu_present is None:
             import jax
             gpu_present = jax.default_backend() == "gpu"
         args.preset = args.preset or ("paper" if gpu_present else "quick")
+        if args.method_axis == "auto":
+            args.method_axis = "vmap" if gpu_present else "map"
         if args.programs == "auto":
-            args.programs = "per-env" if gpu_present else "split"
-    if args.method_axis not in ("auto",) + METHOD_AXES:
-        raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
-    if args.method_axis == "auto":
-        if gpu_present is None:
-            import jax
-            gpu_present = jax.default_backend() == "gpu"
-        args.method_axis = "vmap" if gpu_present else "map"
+            # one program per env, unless a CPU runs its methods side by side, where every
+            # lane would train Ensemble-DAgger's N policies (with lanes mapped, each trains
+            # only what its method reads: SessionConfig.method_branches)
+            args.programs = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
     if args.preset not in presets.PRESETS:
         raise BadInput(f"--preset {args.preset!r}: allowed: quick, paper")
     for e in envs:
@@ -382,8 +382,10 @@ class Program:
         # that fits its first policy the same way (session.bc_row), so it needs no lane.
         self.bc_from = bc_source(methods, dynamic)
         self.lanes = [m for m in methods if not (m == "bc" and self.bc_from)]
-        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset, args.overrides,
-                                                    args.choices)
+        # lanes run one after another (--method-axis map): each computes what its method reads
+        branches = {"method_branches": args.method_axis == "map"}
+        self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset,
+                                                    {**args.overrides, **branches}, args.choices)
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
@@ -551,8 +553,14 @@ def over_methods(session, method_axis: str):
     init, iterate = over_seeds(session.init), over_seeds(session.iterate)
     if method_axis == "vmap":
         return jax.vmap(init, in_axes=(0, None)), jax.vmap(iterate, in_axes=(0, 0))
-    return (lambda hp, keys: jax.lax.map(lambda h: init(h, keys), hp),
-            lambda hp, state: jax.lax.map(lambda a: iterate(*a), (hp, state)))
+
+    def init_lanes(hp, keys):
+        return jax.lax.map(lambda h: init(h, keys), hp)
+
+    def iterate_lanes(hp, state):
+        return jax.lax.map(lambda a: iterate(*a), (hp, state))
+    init_lanes.__name__, iterate_lanes.__name__ = "init", "iterate"  # the modules' names
+    return init_lanes, iterate_lanes
 
 
 def bc_source(methods, dynamic) -> Optional[str]:

@@ -66,7 +66,7 @@ def hindsight_goals(key, buf: buffer_lib.Buffer, idx: jax.Array, order, position
 def train(
     net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
     key: jax.Array, n_updates: int, batch_size: int, relabel=None,
-    rows: buffer_lib.Rows | None = None,
+    rows: buffer_lib.Rows | None = None, key_members: int | None = None,
 ) -> tuple[TrainState, jax.Array]:
     """``n_updates`` steps of every member on minibatches of the valid rows (of ``rows``,
     ``buffer.training_rows``, when given: the held-out slice stays out of the fit).
@@ -74,8 +74,13 @@ def train(
     ``relabel = (goal_slice, achieved_slice, prob)`` turns on hindsight goal relabelling
     (slices as ``(start, stop)`` pairs). Returns the new state and the members' loss ``[N]``
     averaged over the last 10% of steps.
+
+    ``key_members``: the minibatch keys are drawn for that many members and the first N used,
+    so the first members of a larger ensemble train exactly as they would in it (without
+    hindsight relabelling, whose draws depend on N).
     """
     n = jax.tree.leaves(state.params)[0].shape[0]
+    n_keys = max(n, key_members or n)
     if relabel is not None:
         order, position, end = buffer_lib.episode_order(buf)
 
@@ -83,7 +88,7 @@ def train(
         params, opt_state = carry
         k_idx, k_rel = jax.random.split(k)
         idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size, rows))(
-            jax.random.split(k_idx, n)
+            jax.random.split(k_idx, n_keys)[:n]
         )  # [N, batch]
         if relabel is None:
             obs = buf.obs[idx]

@@ -70,6 +70,13 @@ class SessionConfig:
     # Under ANY: the methods its lanes run (None: any of METHODS). What none of them reads is
     # not computed: without RND-DAgger, no RND predictor is trained and no window stored.
     any_methods: Optional[Tuple[str, ...]] = None
+    # Under ANY: each lane computes only what its own method reads, under ``lax.cond`` on
+    # HyperParams.method: the RND predictor's fit and measure for RND-DAgger's lanes, all N
+    # policies for Ensemble-DAgger's; the other lanes train and run member 0 alone (their
+    # other members stay at their init, so their doubt is 0). A real branch where lanes run
+    # one after another (``lax.map``: the benchmark's ``--method-axis map``, its CPU
+    # default); under ``vmap`` both branches would run, so it stays off there.
+    method_branches: bool = False
     # The threshold rule's two open readings (rnd_dagger_jax/thresholds.py).
     zero_factor: str = "off"
     threshold_rows: str = "heldout"
@@ -199,6 +206,9 @@ def validate_config(cfg: SessionConfig) -> None:
         if not cfg.any_methods or bad or len(set(cfg.any_methods)) != len(cfg.any_methods):
             raise ValueError(f"SessionConfig.any_methods = {cfg.any_methods!r} is invalid; allowed: None "
                              "or a non-empty tuple of distinct names from " + ", ".join(METHODS))
+    if not isinstance(cfg.method_branches, bool) or (cfg.method_branches and cfg.method != ANY):
+        raise ValueError(f"SessionConfig.method_branches = {cfg.method_branches!r} is invalid for method "
+                         f"{cfg.method!r}; allowed: True or False under method = 'any', else False")
     spaces.validate_space(cfg.action_space)
     for name in (
         "n_envs", "samples_per_iteration", "n_iterations", "initial_steps", "chunk_steps",

@@ -152,6 +152,28 @@ class Rollout:
         return jnp.where(hp.method == METHODS.index("ensemble_dagger"),
                          jnp.mean(member_means, axis=0), member_means[0])
 
+    def member_means(self, policy_params, obs_n: jax.Array, method: str, hp) -> jax.Array:
+        """Every member's expected action ``[N, ..., a]`` on normalised observations. With
+        ``cfg.method_branches`` only Ensemble-DAgger's lanes run the N members; the others
+        run member 0 and repeat it (``policy_mean`` reads member 0 for them; doubt is 0)."""
+        all_members = lambda: bc.member_means(self.policy_net, self.space, policy_params, obs_n)
+        if not self.cfg.method_branches:
+            return all_members()
+
+        def first():
+            m0 = bc.member_means(self.policy_net, self.space, jax.tree.map(lambda x: x[:1], policy_params), obs_n)
+            return jnp.broadcast_to(m0, (jax.tree.leaves(policy_params)[0].shape[0],) + m0.shape[1:])
+        return jax.lax.cond(gates.prop(method, "uses_ensemble_doubt", hp), all_members, first)
+
+    def rnd_error(self, learner_rnd, features: jax.Array, method: str, hp) -> jax.Array:
+        """The RND measure ``[...]`` of standardised inputs ``[..., in]`` (0 in lanes whose
+        method does not read it, with ``cfg.method_branches``)."""
+        err = lambda: rnd.error(self.rnd_target, self.rnd_predictor, learner_rnd, features)
+        if not self.cfg.method_branches:
+            return err()
+        return jax.lax.cond(gates.prop(method, "uses_rnd", hp), err,
+                            lambda: jnp.zeros(features.shape[:-1], jnp.float32))
+
     # --- env plumbing -------------------------------------------------------------------
     def reset_batch(self, key: jax.Array, n: int):
         return self._reset(jax.random.split(key, n))
@@ -189,14 +211,13 @@ class Rollout:
         rollout (``gated_step``) and the host-side gate (``host_gate.HostGate``) both call
         this: one decision code for both."""
         n = obs.shape[0]
-        means = bc.member_means(self.policy_net, self.space, learner.policy_params,
-                                normalize.normalize(learner.stats, obs))  # [N, B, a]
+        means = self.member_means(learner.policy_params, normalize.normalize(learner.stats, obs),
+                                  method, hp)  # [N, B, a]
         mean = self.policy_mean(means, method, hp)
         a_pi = self.space.act(mean)
         if gates.computes_rnd(self.cfg):
-            rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
-                                  rnd.features(rnd.input_spec(self.cfg), learner.stats,
-                                               rnd.history_flat(history)))
+            rnd_error = self.rnd_error(learner.rnd, rnd.features(rnd.input_spec(self.cfg), learner.stats,
+                                                                 rnd.history_flat(history)), method, hp)
         else:
             rnd_error = jnp.zeros((n,), jnp.float32)
         measures = gates.Measures(
@@ -363,8 +384,8 @@ class Rollout:
 
     def policy_act_fn(self, learner: Learner, method: str, hp):
         def act(state, key):
-            means = bc.member_means(self.policy_net, self.space, learner.policy_params,
-                                    normalize.normalize(learner.stats, state.obs))
+            means = self.member_means(learner.policy_params, normalize.normalize(learner.stats, state.obs),
+                                      method, hp)
             return self.space.act(self.policy_mean(means, method, hp))
         return act
 

@@ -218,12 +218,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
 
     def dataset_means(hp, policy_params, rnd_state, stats, buf) -> thresholds.DatasetMeans:
         valid = calibration_rows(buf)
-        means = bc.member_means(policy_net, space, policy_params, normalize.normalize(stats, buf.obs))
+        means = ro.member_means(policy_params, normalize.normalize(stats, buf.obs), method, hp)
         disc = spaces.discrepancy(buf.action, ro.policy_mean(means, method, hp))
         doubt = spaces.doubt(means)
         if trains_rnd:
-            err = rnd.error(rnd_target, rnd_predictor, rnd_state,
-                            rnd.features(rnd_spec, stats, rnd.inputs(buf)))
+            err = ro.rnd_error(rnd_state, rnd.features(rnd_spec, stats, rnd.inputs(buf)), method, hp)
         else:
             err = jnp.zeros_like(disc)
         m = lambda v: thresholds.masked_mean(v, valid)
@@ -245,12 +244,23 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
         rows = fit_rows(s.buffer)
-        policy, bc_loss = bc.train(policy_net, space, policy, s.buffer, stats, k_bc,
-                                   bc_updates, cfg.bc_batch_size, relabel, rows)
-        rnd_state, rnd_loss = s.rnd, jnp.zeros((), jnp.float32)
-        if trains_rnd:
-            rnd_state, rnd_loss = rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
-                                            stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
+        fit_bc = lambda p: bc.train(policy_net, space, p, s.buffer, stats, k_bc, bc_updates,
+                                    cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
+        fit_rnd = lambda: rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
+                                    stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
+        no_rnd = lambda: (s.rnd, jnp.zeros((), jnp.float32))
+        if cfg.method_branches:  # each lane fits what its method reads (SessionConfig)
+            def first_member(p):
+                p0, loss0 = fit_bc(jax.tree.map(lambda x: x[:1], p))
+                return (jax.tree.map(lambda full, x: full.at[:1].set(x), p, p0),
+                        jnp.broadcast_to(loss0, (cfg.n_members,)))
+            policy, bc_loss = jax.lax.cond(gates.prop(method, "uses_ensemble_doubt", hp),
+                                           fit_bc, first_member, policy)
+            rnd_state, rnd_loss = (jax.lax.cond(gates.prop(method, "uses_rnd", hp), fit_rnd, no_rnd)
+                                   if trains_rnd else no_rnd())
+        else:
+            policy, bc_loss = fit_bc(policy)
+            rnd_state, rnd_loss = fit_rnd() if trains_rnd else no_rnd()
         th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer), zero_off)
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss

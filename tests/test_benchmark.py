@@ -99,7 +99,9 @@ def test_summary_records_times_and_versions(finished):
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
     assert s["compiler_options"] == m["compiler_options"] == expert["compiler_options"] \
         == {"xla_backend_optimization_level": 1}  # benchmark.COMPILER_OPTIONS["cpu"]
-    assert s["programs_grouping"] == "split"  # the CPU default
+    # the CPU defaults: one program per env, its methods mapped one after another
+    assert s["programs_grouping"] == "per-env" and m["method_axis"] == "map"
+    assert m["config"]["method_branches"] is True
 
 
 def test_merge_of_runs_made_apart(finished, tmp_path):
@@ -191,7 +193,7 @@ def test_out_holding_another_run_is_refused(finished, capsys):
                            "--out", str(finished), "--resume"])
     assert code == 2
     assert "holds a different run (differs in: methods, seeds)" in capsys.readouterr().err
-    assert run(finished, "--resume", "--programs", "per-env") == 2  # other programs, other numbers
+    assert run(finished, "--resume", "--programs", "split") == 2  # other programs, other numbers
     assert "holds a different run (differs in: programs)" in capsys.readouterr().err
 
 
@@ -218,16 +220,25 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert rnd["config"]["ensemble_size"] == 3 and rnd["wall_time_shared_with"] == programs(per_env)[0]
     assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
-    # methods one after another (the CPU default, ``--method-axis map``) or side by side in
-    # one vmap: the same sessions, counts exactly, measures to float32 rounding
+    # methods one after another (the CPU default, ``--method-axis map``, where each lane fits
+    # only what its method reads: SessionConfig.method_branches) or side by side in one
+    # vmap (every lane fits N policies and the RND predictor): the same sessions, counts
+    # exactly, the thresholds each method reads to float32 rounding
     vmapped = tmp_path / "vmap"
     assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap"]) == 0
+    mapped_cfg, vmapped_cfg = rnd["config"], load(vmapped, "rnd_dagger")["config"]
     assert rnd["method_axis"] == "map" and load(vmapped, "rnd_dagger")["method_axis"] == "vmap"
-    for method in ("bc", "rnd_dagger", "ensemble_dagger"):
+    assert mapped_cfg["method_branches"] is True and vmapped_cfg["method_branches"] is False
+    reads = {"bc": (), "rnd_dagger": ("lam",), "ensemble_dagger": ("chi", "tau")}
+    for method, keys in reads.items():
         for a, b in zip(load(per_env, method)["iterations"], load(vmapped, method)["iterations"]):
             assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
-            for k, v in a["thresholds"].items():
-                np.testing.assert_allclose(b["thresholds"][k], v, rtol=1e-5)
+            for k in keys:
+                np.testing.assert_allclose(b["thresholds"][k], a["thresholds"][k], rtol=1e-5)
+    # a lane that does not read the ensemble's doubt runs member 0 alone: doubt 0 (to
+    # rounding), where the vmapped lanes' N trained members disagree
+    chi = lambda out: np.array([it["thresholds"]["chi"] for it in load(out, "rnd_dagger")["iterations"]])
+    assert (chi(per_env) < 1e-12).all() and (chi(vmapped) > 1e-4).all()
     parts = rnd["compile_parts_s"]
     assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
     assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
