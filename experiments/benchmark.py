@@ -5,7 +5,8 @@
         [--seeds 8] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
-        [--compiler-options default|deterministic|none] [--picture-iteration I]
+        [--method-axis auto|map|vmap] [--compiler-options default|deterministic|none]
+        [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -20,7 +21,9 @@ readings, and Table 4's elsewhere; each result's config names every value's sour
 ``--defaults table4`` keeps Table 4's values. ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
-``split`` (CPU default) or ``per-env`` (accelerator default).
+``per-env`` (default) or ``split``; ``--method-axis`` runs a program's methods side by side
+(``vmap``, the accelerator default) or one after another, each lane computing only what its
+method reads (``map``, the CPU default: ``over_methods``, ``SessionConfig.method_branches``).
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
 
@@ -76,8 +79,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="programs compiled at once (default: 1 on a CPU backend, else one per "
                         "program up to the CPU count)")
     p.add_argument("--programs", default="auto",
-                   help="an env's methods as compiled programs: split (Ensemble-DAgger apart; CPU "
-                        "default) or per-env (one program; accelerator default)")
+                   help="an env's methods as compiled programs: per-env (one program; default) or "
+                        "split (Ensemble-DAgger apart; default on a CPU with --method-axis vmap)")
     p.add_argument("--method-axis", default="auto",
                    help="an env's methods in one program: map (one after another; CPU default) "
                         "or vmap (side by side; accelerator default)")
