@@ -9,7 +9,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # cold as CI's), shared by the xdist workers (they inherit the environment set here) and by
 # the commands the tests run (the benchmark and the grid search read RND_DAGGER_JAX_CACHE):
 # a program that several tests compile alike is compiled once.
-os.environ.setdefault("RND_DAGGER_JAX_CACHE", tempfile.mkdtemp(prefix="rnd_dagger_jax_tests_xla_"))
+if "RND_DAGGER_JAX_CACHE" not in os.environ:
+    os.environ["RND_DAGGER_JAX_CACHE"] = tempfile.mkdtemp(prefix="rnd_dagger_jax_tests_xla_")
 
 import jax  # noqa: E402
 
