@@ -545,35 +545,25 @@ class Program:
 
 
 def over_methods(session, method_axis: str):
-    """``(init, iterate)`` over ``[methods, seeds]``, vmapped over seeds. ``vmap``: over
-    methods too, every phase side by side. ``map``: the fits (``Phases.fit``) one method
-    after another (``lax.map``), each lane fitting only what its method reads
-    (``SessionConfig.method_branches``), collection and evaluation still side by side: on a
-    CPU a frame costs little more at 48 lanes than at 8 (measured: BENCHMARKS.md), while a
-    fit's cost grows with every policy it trains. Both compute the same sessions."""
-    import functools
+    """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
+    either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
+    of the round has its T labels) or mapped one method after another (``map``: each
+    method's seeds stop with that method's slowest seed). Both compute the same sessions;
+    ``map`` is the CPU's default, where every lane costs its share of the two cores and a
+    finished lane's frames are wasted, ``vmap`` the accelerator's, whose width is free."""
     import jax
-    over_seeds = lambda f, axes: jax.vmap(f, in_axes=axes)
+    over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
+    init, iterate = over_seeds(session.init), over_seeds(session.iterate)
     if method_axis == "vmap":
-        init, iterate = over_seeds(session.init, (None, 0)), over_seeds(session.iterate, (None, 0))
         return jax.vmap(init, in_axes=(0, None)), jax.vmap(iterate, in_axes=(0, 0))
-    ph = session.phases
 
-    def fit_lanes(hp, s, ctx, first):
-        fit = over_seeds(functools.partial(ph.fit, first=first), (None, 0, 0))
-        return jax.lax.map(lambda a: fit(*a), (hp, s, ctx))
+    def init_lanes(hp, keys):
+        return jax.lax.map(lambda h: init(h, keys), hp)
 
-    def finish_lanes(hp, s, ctx, first):
-        return jax.vmap(over_seeds(functools.partial(ph.finish, first=first), (None, 0, 0)))(hp, s, ctx)
-
-    def init(hp, keys):
-        s, ctx = jax.vmap(over_seeds(ph.init_collect, (None, 0)), in_axes=(0, None))(hp, keys)
-        return finish_lanes(hp, *fit_lanes(hp, s, ctx, True), True)
-
-    def iterate(hp, state):
-        s, ctx = jax.vmap(over_seeds(ph.collect, (None, 0)))(hp, state)
-        return finish_lanes(hp, *fit_lanes(hp, s, ctx, False), False)
-    return init, iterate
+    def iterate_lanes(hp, state):
+        return jax.lax.map(lambda a: iterate(*a), (hp, state))
+    init_lanes.__name__, iterate_lanes.__name__ = "init", "iterate"  # the modules' names
+    return init_lanes, iterate_lanes
 
 
 def bc_source(methods, dynamic) -> Optional[str]:

@@ -70,12 +70,12 @@ class SessionConfig:
     # Under ANY: the methods its lanes run (None: any of METHODS). What none of them reads is
     # not computed: without RND-DAgger, no RND predictor is trained and no window stored.
     any_methods: Optional[Tuple[str, ...]] = None
-    # Under ANY: each lane's fit computes only what its own method reads, under ``lax.cond``
-    # on HyperParams.method: the RND predictor for RND-DAgger's lanes, all N policies for
-    # Ensemble-DAgger's; the other lanes fit member 0 alone (their other members stay at
-    # their init: their doubt is not read). A real branch where the fits run one method
-    # after another (``lax.map``: the benchmark's ``--method-axis map``, its CPU default);
-    # under ``vmap`` both branches would run, so it stays off there.
+    # Under ANY: each lane computes only what its own method reads, under ``lax.cond`` on
+    # HyperParams.method: the RND predictor's fit and measure for RND-DAgger's lanes, all N
+    # policies for Ensemble-DAgger's; the other lanes train and run member 0 alone (their
+    # other members stay at their init, so their doubt is 0). A real branch where lanes run
+    # one after another (``lax.map``: the benchmark's ``--method-axis map``, its CPU
+    # default); under ``vmap`` both branches would run, so it stays off there.
     method_branches: bool = False
     # The threshold rule's two open readings (rnd_dagger_jax/thresholds.py).
     zero_factor: str = "off"

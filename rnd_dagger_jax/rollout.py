@@ -153,11 +153,9 @@ class Rollout:
                          jnp.mean(member_means, axis=0), member_means[0])
 
     def member_means(self, policy_params, obs_n: jax.Array, method: str, hp) -> jax.Array:
-        """Every member's expected action ``[N, ..., a]`` on normalised observations, for the
-        fit's thresholds. With ``cfg.method_branches`` only Ensemble-DAgger's lanes run the N
-        members; the others run member 0 and repeat it (``policy_mean`` reads member 0 for
-        them; their doubt is 0). Frames and evaluations, whose lanes run side by side, run
-        every member (``decide``)."""
+        """Every member's expected action ``[N, ..., a]`` on normalised observations. With
+        ``cfg.method_branches`` only Ensemble-DAgger's lanes run the N members; the others
+        run member 0 and repeat it (``policy_mean`` reads member 0 for them; doubt is 0)."""
         all_members = lambda: bc.member_means(self.policy_net, self.space, policy_params, obs_n)
         if not self.cfg.method_branches:
             return all_members()
@@ -213,14 +211,13 @@ class Rollout:
         rollout (``gated_step``) and the host-side gate (``host_gate.HostGate``) both call
         this: one decision code for both."""
         n = obs.shape[0]
-        means = bc.member_means(self.policy_net, self.space, learner.policy_params,
-                                normalize.normalize(learner.stats, obs))  # [N, B, a]
+        means = self.member_means(learner.policy_params, normalize.normalize(learner.stats, obs),
+                                  method, hp)  # [N, B, a]
         mean = self.policy_mean(means, method, hp)
         a_pi = self.space.act(mean)
         if gates.computes_rnd(self.cfg):
-            rnd_error = rnd.error(self.rnd_target, self.rnd_predictor, learner.rnd,
-                                  rnd.features(rnd.input_spec(self.cfg), learner.stats,
-                                               rnd.history_flat(history)))
+            rnd_error = self.rnd_error(learner.rnd, rnd.features(rnd.input_spec(self.cfg), learner.stats,
+                                                                 rnd.history_flat(history)), method, hp)
         else:
             rnd_error = jnp.zeros((n,), jnp.float32)
         measures = gates.Measures(
@@ -387,8 +384,8 @@ class Rollout:
 
     def policy_act_fn(self, learner: Learner, method: str, hp):
         def act(state, key):
-            means = bc.member_means(self.policy_net, self.space, learner.policy_params,
-                                    normalize.normalize(learner.stats, state.obs))
+            means = self.member_means(learner.policy_params, normalize.normalize(learner.stats, state.obs),
+                                      method, hp)
             return self.space.act(self.policy_mean(means, method, hp))
         return act
 

@@ -108,36 +108,6 @@ class LearnerParts(NamedTuple):
     buffer: buffer_lib.Buffer
 
 
-@struct.dataclass
-class RoundContext:
-    """What an iteration's phases pass on: the round's ``RoundStats``, its keys, whether
-    the lane's method collects (and so refits), and the fit's losses."""
-
-    stats: RoundStats
-    k_learn: jax.Array
-    k_eval: jax.Array
-    collects: jax.Array
-    bc_loss: jax.Array
-    rnd_loss: jax.Array
-
-    @staticmethod
-    def of(stats: RoundStats, k_learn, k_eval, collects) -> "RoundContext":
-        zero = jnp.zeros((), jnp.float32)
-        return RoundContext(stats, k_learn, k_eval, jnp.asarray(collects, bool), zero, zero)
-
-
-class Phases(NamedTuple):
-    """An iteration's phases: ``init = finish(fit(init_collect(hp, key), first=True),
-    first=True)`` and ``iterate = finish(fit(collect(hp, state)))``, each
-    ``(hp, state, RoundContext) -> (state, RoundContext)`` but the last, which returns
-    ``(state, IterationMetrics)``. ``fit`` and ``finish`` take ``first`` (static)."""
-
-    init_collect: Callable  # (hp, key) -> (state, ctx)
-    collect: Callable  # (hp, state) -> (state, ctx)
-    fit: Callable  # (hp, state, ctx, first=False) -> (state, ctx)
-    finish: Callable  # (hp, state, ctx, first=False) -> (state, metrics)
-
-
 class Session(NamedTuple):
     cfg: SessionConfig
     init: Callable
@@ -149,7 +119,6 @@ class Session(NamedTuple):
     bc_row: Callable
     learn: Callable  # (hp, state, key, first=False) -> (state, bc_loss, rnd_loss)
     new_learner: Callable  # (hp, k_policy, k_rnd) -> LearnerParts before any data
-    phases: Phases  # init and iterate as collect, fit, finish
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -308,10 +277,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
         )
 
-    # An iteration in three phases (``Phases``): collect, fit, finish (evaluate and report).
-    # ``init`` and ``iterate`` are their composition; a caller may batch each phase its own
-    # way (the benchmark's ``--method-axis map`` fits one method after another).
-    def init_collect(hp: HyperParams, key: jax.Array):
+    def init(hp: HyperParams, key: jax.Array):
         k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
         s = SessionState(
             iteration=jnp.zeros((), jnp.int32),
@@ -326,12 +292,15 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         _, buf, d0, d0_round = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
                                           s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
-        return s, RoundContext.of(d0_round.of_initial_dataset(), k_learn, k_eval, True)
+        s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
+        return s, iteration_metrics(s, perf, d0_round.of_initial_dataset(), bc_loss, rnd_loss)
 
-    def collect_round(hp: HyperParams, s: SessionState):
+    def iterate(hp: HyperParams, s: SessionState):
         k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
         s = s.replace(key=key)
         r = RoundStats.zeros()
+        bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
         collects = gates.prop(method, "collects", hp)
         if method == ANY or collects:
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
@@ -339,37 +308,15 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
             carry, buf, counters, r = ro.collect(
                 method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
-            # the next round starts from fresh resets; episode ids keep growing
-            s = s.replace(buffer=buf, counters=counters,
-                          carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
-        return s, RoundContext.of(r, k_learn, k_eval, collects)
-
-    def fit(hp: HyperParams, s: SessionState, ctx: "RoundContext", first: bool = False):
-        """The phase's refit (``learn``) of a lane whose method collects; ``first``: the fit
-        on D0."""
-        if first:
-            s, bc_loss, rnd_loss = learn(hp, s, ctx.k_learn, first=True)
-        elif method == ANY or gates.prop(method, "collects", hp):
-            learned, bc_loss, rnd_loss = learn(hp, s, ctx.k_learn)
+            s = s.replace(buffer=buf, counters=counters)
+            learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
             # under ANY, BC's lanes keep the policy of iteration 0, as BC does
-            s = select_tree(ctx.collects, learned, s)
-        else:
-            return s, ctx
-        return s, ctx.replace(bc_loss=bc_loss, rnd_loss=rnd_loss)
-
-    def finish(hp: HyperParams, s: SessionState, ctx: "RoundContext", first: bool = False):
-        """Evaluate the refitted learner and report the iteration's metrics."""
-        if not first:
-            s = s.replace(iteration=s.iteration + 1)
-        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), ctx.k_eval)
-        return s, iteration_metrics(s, perf, ctx.stats, ctx.bc_loss, ctx.rnd_loss)
-
-    def init(hp: HyperParams, key: jax.Array):
-        s, ctx = init_collect(hp, key)
-        return finish(hp, *fit(hp, s, ctx, first=True), first=True)
-
-    def iterate(hp: HyperParams, s: SessionState):
-        return finish(hp, *fit(hp, *collect_round(hp, s)))
+            s = select_tree(collects, learned, s)
+            # the next round starts from fresh resets; episode ids keep growing
+            s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
+        s = s.replace(iteration=s.iteration + 1)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
+        return s, iteration_metrics(s, perf, r, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):
         s, m0 = init(hp, key)
@@ -407,8 +354,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
-    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner,
-                   Phases(init_collect, collect_round, fit, finish))
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner)
 
 
 def select_tree(pred, on_true, on_false):
