@@ -548,9 +548,12 @@ def over_methods(session, method_axis: str):
     """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
     either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
     of the round has its T labels) or mapped one method after another (``map``: each
-    method's seeds stop with that method's slowest seed). Both compute the same sessions;
-    ``map`` is the CPU's default, where every lane costs its share of the two cores and a
-    finished lane's frames are wasted, ``vmap`` the accelerator's, whose width is free."""
+    method's seeds stop with that method's slowest seed, and with
+    ``SessionConfig.method_branches`` each lane computes only what its method reads). Both
+    compute the same sessions on everything a method reads. ``map`` is the CPU's default: it
+    lets one program per env train N policies in Ensemble-DAgger's lanes alone, where a CPU
+    pays for every policy it fits (BENCHMARKS.md, "The quick preset on a cold CPU");
+    ``vmap`` the accelerator's, whose width is nearly free."""
     import jax
     over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
     init, iterate = over_seeds(session.init), over_seeds(session.iterate)
