@@ -261,10 +261,11 @@ PROGRAMS = ("split", "per-env")
 def method_groups(methods, programs: str = "split"):
     """Learning methods grouped into compiled programs. ``"split"``: Ensemble-DAgger trains
     N policies, so it gets a program of its own and the single-policy methods share one with
-    N = 1 (on a CPU, where SGD is throughput-bound, N policies for every lane cost N times
-    the fits). ``"per-env"``: all of an env's methods in one program with N policies per lane
-    (the single-policy methods use member 0): on an accelerator the extra members are nearly
-    free, and one program compiles and runs instead of two."""
+    N = 1. ``"per-env"`` (the benchmark's default): all of an env's methods in one program
+    with N policies per lane (the single-policy methods use member 0): one program compiles
+    and runs instead of two. On an accelerator the extra members are nearly free; on a CPU,
+    where SGD is throughput-bound, the benchmark maps the methods and each lane fits only
+    what its method reads (``--method-axis map``, ``SessionConfig.method_branches``)."""
     if programs not in PROGRAMS:
         raise ValueError(f"programs {programs!r}: allowed: {', '.join(PROGRAMS)}")
     if programs == "per-env":
