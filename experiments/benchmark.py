@@ -5,8 +5,8 @@
         [--seeds 8] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
-        [--method-axis auto|map|vmap] [--compiler-options default|deterministic|none]
-        [--picture-iteration I]
+        [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane]
+        [--compiler-options default|deterministic|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -24,6 +24,9 @@ splits the seeds over devices; all programs compile at once in ``--compile-worke
 ``per-env`` (default) or ``split``; ``--method-axis`` runs a program's methods side by side
 (``vmap``, the accelerator default) or one after another, each lane computing only what its
 method reads (``map``, the CPU default: ``over_methods``, ``SessionConfig.method_branches``).
+``--first-fit`` computes each seed's D0 and first fit once for all the lanes of a program
+(``shared``; ``auto``, the default, does where the lanes fit alike: ``Session.init_lanes``)
+or once per lane (``per-lane``); both give the same sessions (to float32 rounding).
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
 
@@ -84,6 +87,9 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--method-axis", default="auto",
                    help="an env's methods in one program: map (one after another; CPU default) "
                         "or vmap (side by side; accelerator default)")
+    p.add_argument("--first-fit", default="auto",
+                   help="each seed's D0 and first fit: shared by a program's lanes (shared; "
+                        "auto: where their bc_lr, rnd_lr and hindsight_prob agree) or per-lane")
     p.add_argument("--compiler-options", default="default",
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
                         "deterministic (those, and on a GPU XLA's deterministic ops) or none")
@@ -125,6 +131,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--programs {args.programs!r}: allowed: auto, {', '.join(presets.PROGRAMS)}")
     if args.method_axis not in ("auto",) + METHOD_AXES:
         raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
+    if args.first_fit not in FIRST_FITS:
+        raise BadInput(f"--first-fit {args.first_fit!r}: allowed: {', '.join(FIRST_FITS)}")
     if args.preset is None or args.programs == "auto" or args.method_axis == "auto":
         if gpu_present is None:
             import jax
@@ -190,7 +198,7 @@ def run_descriptor(args) -> dict:
     return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "first_seed": args.seed,
             "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows, "preset": args.preset,
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
-            "programs": args.programs, "method_axis": args.method_axis,
+            "programs": args.programs, "method_axis": args.method_axis, "first_fit": args.first_fit,
             "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied}
 
 
@@ -264,6 +272,7 @@ COMPILER_OPTIONS = {
 DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
 METHOD_AXES = ("map", "vmap")
+FIRST_FITS = ("auto", "shared", "per-lane")
 DEFAULTS = ("grid", "table4")
 
 
@@ -372,6 +381,7 @@ class Program:
     def __init__(self, env_name: str, methods: list, args, run: dict):
         from experiments.runner import checkpoint, presets
         from rnd_dagger_jax import HyperParams, make_session, seed_keys
+        from rnd_dagger_jax.session import SHARED_FIT_FIELDS, shares_first_fit
 
         self.env_name, self.methods, self.args = env_name, methods, args
         self.lead = next((m for m in methods if m != "bc"), methods[0])  # its times are the program's
@@ -392,6 +402,11 @@ class Program:
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
+        # D0 and the first fit once per seed (--first-fit)
+        self.shared_fit = args.first_fit != "per-lane" and shares_first_fit(self.hp)
+        if args.first_fit == "shared" and not self.shared_fit:
+            raise BadInput(f"--first-fit shared: the lanes {', '.join(self.lanes)} of {env_name} do not "
+                           f"fit alike (their {', '.join(SHARED_FIT_FIELDS)} differ); allowed here: auto, per-lane")
         self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
                             "not_table4": presets.hyperparameter_sources(env_name, m, args.preset,
                                                                          args.choices, args.overrides),
@@ -417,7 +432,7 @@ class Program:
         import jax
         t0 = time.perf_counter()
         self.compile_parts_s = {}
-        batched_init, batched_step = over_methods(self.session, self.args.method_axis)
+        batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit)
         init, step = self.seeds.compile(batched_init, batched_step)
         with TRACE_LOCK:
             self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
@@ -469,6 +484,7 @@ class Program:
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
                 "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
+                "first_fit": "shared by the lanes" if self.shared_fit else "per lane",
                 "compiler_options": compiler_options(self.args.compiler_options),
                 "warnings": self.warnings.get(method, []), "iterations": iterations}
 
@@ -544,7 +560,7 @@ class Program:
         return {m: out[m] for m in self.methods}
 
 
-def over_methods(session, method_axis: str):
+def over_methods(session, method_axis: str, shared: bool = False):
     """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
     either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
     of the round has its T labels) or mapped one method after another (``map``: each
@@ -553,14 +569,26 @@ def over_methods(session, method_axis: str):
     compute the same sessions on everything a method reads. ``map`` is the CPU's default: it
     lets one program per env train N policies in Ensemble-DAgger's lanes alone, where a CPU
     pays for every policy it fits (BENCHMARKS.md, "The quick preset on a cold CPU");
-    ``vmap`` the accelerator's, whose width is nearly free."""
+    ``vmap`` the accelerator's, whose width is nearly free.
+
+    ``shared`` (the lanes fit their first policy alike: ``session.shares_first_fit``):
+    ``init`` computes each seed's D0 and first fit once for all its lanes
+    (``Session.init_lanes``), the same sessions at a fraction of the first fit's cost."""
     import jax
+    import jax.numpy as jnp
     over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
     init, iterate = over_seeds(session.init), over_seeds(session.iterate)
+    shared_init = over_seeds(lambda hp, key: session.init_lanes(hp, key, method_axis))
+
+    def init_shared(hp, keys):  # [seeds, methods] -> [methods, seeds]
+        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), shared_init(hp, keys))
+    init_shared.__name__ = "init"
     if method_axis == "vmap":
-        return jax.vmap(init, in_axes=(0, None)), jax.vmap(iterate, in_axes=(0, 0))
+        return (init_shared if shared else jax.vmap(init, in_axes=(0, None))), jax.vmap(iterate, in_axes=(0, 0))
 
     def init_lanes(hp, keys):
+        if shared:
+            return init_shared(hp, keys)
         return jax.lax.map(lambda h: init(h, keys), hp)
 
     def iterate_lanes(hp, state):
@@ -716,7 +744,7 @@ def main(argv=None) -> int:
                 pending.remove(fut)
                 p = fut.result()
                 results.update({(p.env_name, m): r for m, r in p.run(bar_factory).items()})
-    except checkpoint.CheckpointError as e:
+    except (checkpoint.CheckpointError, BadInput) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     # compilation alone: from the start of the pool until the last program was compiled

@@ -76,8 +76,8 @@ def train(
     averaged over the last 10% of steps.
 
     ``key_members``: the minibatch keys are drawn for that many members and the first N used,
-    so the first members of a larger ensemble train exactly as they would in it (without
-    hindsight relabelling, whose draws depend on N).
+    so the first members of a larger ensemble train exactly as they would in it (their
+    hindsight relabelling too: each member draws its own).
     """
     n = jax.tree.leaves(state.params)[0].shape[0]
     n_keys = max(n, key_members or n)
@@ -93,7 +93,8 @@ def train(
         if relabel is None:
             obs = buf.obs[idx]
         else:
-            obs = hindsight_goals(k_rel, buf, idx, order, position, end, *relabel)
+            obs = jax.vmap(lambda kk, i: hindsight_goals(kk, buf, i, order, position, end, *relabel))(
+                jax.random.split(k_rel, n_keys)[:n], idx)
         obs_n = normalize.normalize(stats, obs)
         params, opt_state, loss = jax.vmap(
             lambda p, o, x, a: train_step(net, space, p, o, x, a)

@@ -119,6 +119,7 @@ class Session(NamedTuple):
     bc_row: Callable
     learn: Callable  # (hp, state, key, first=False) -> (state, bc_loss, rnd_loss)
     new_learner: Callable  # (hp, k_policy, k_rnd) -> LearnerParts before any data
+    init_lanes: Callable  # (hps [M], key, over) -> init of M lanes of one seed, D0 and first fit shared
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -228,11 +229,21 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         m = lambda v: thresholds.masked_mean(v, valid)
         return thresholds.DatasetMeans(rnd_error=m(err), discrepancy=m(disc), doubt=m(doubt))
 
-    def learn(hp: HyperParams, s, key: jax.Array, first: bool = False):
-        """Aggregated D -> observation statistics, BC, RND predictor, thresholds.
-        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps.
-        ``s`` is any state with ``LearnerParts``' fields (a ``SessionState``, the host-side
-        gate's ``HostState``); returns ``(s with them refitted, bc loss, rnd loss)``."""
+    def reads(hp):
+        """``(ensemble, rnd)``: whether a lane of ``hp``'s method keeps the fit of every
+        policy member and of the RND predictor. With ``method_branches`` only a method
+        that reads them does (the others keep member 0's fit, the members past it and the
+        RND predictor as they were); without, every lane fits everything."""
+        if not cfg.method_branches:
+            return True, trains_rnd
+        return (gates.prop(method, "uses_ensemble_doubt", hp),
+                gates.prop(method, "uses_rnd", hp) if trains_rnd else False)
+
+    def fit(hp: HyperParams, s, key: jax.Array, first: bool, every_member, with_rnd):
+        """The fits of ``learn`` on the aggregated D: ``(stats, policy, bc loss [N], rnd,
+        rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or True) fits all N policy members,
+        else member 0 alone (its minibatches as in the N fit; the others as they were, the
+        loss member 0's); ``with_rnd`` likewise for the RND predictor."""
         bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
         rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
@@ -246,24 +257,49 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         rows = fit_rows(s.buffer)
         fit_bc = lambda p: bc.train(policy_net, space, p, s.buffer, stats, k_bc, bc_updates,
                                     cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
+
+        def first_member(p):
+            p0, loss0 = fit_bc(jax.tree.map(lambda x: x[:1], p))
+            return (jax.tree.map(lambda full, x: full.at[:1].set(x), p, p0),
+                    jnp.broadcast_to(loss0, (cfg.n_members,)))
         fit_rnd = lambda: rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
                                     stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
         no_rnd = lambda: (s.rnd, jnp.zeros((), jnp.float32))
-        if cfg.method_branches:  # each lane fits what its method reads (SessionConfig)
-            def first_member(p):
-                p0, loss0 = fit_bc(jax.tree.map(lambda x: x[:1], p))
-                return (jax.tree.map(lambda full, x: full.at[:1].set(x), p, p0),
-                        jnp.broadcast_to(loss0, (cfg.n_members,)))
-            policy, bc_loss = jax.lax.cond(gates.prop(method, "uses_ensemble_doubt", hp),
-                                           fit_bc, first_member, policy)
-            rnd_state, rnd_loss = (jax.lax.cond(gates.prop(method, "uses_rnd", hp), fit_rnd, no_rnd)
-                                   if trains_rnd else no_rnd())
-        else:
-            policy, bc_loss = fit_bc(policy)
-            rnd_state, rnd_loss = fit_rnd() if trains_rnd else no_rnd()
+        fitted_policy, bc_loss = (fit_bc(policy) if every_member is True
+                                  else jax.lax.cond(every_member, fit_bc, first_member, policy))
+        rnd_state, rnd_loss = (fit_rnd() if with_rnd is True else no_rnd() if with_rnd is False
+                               else jax.lax.cond(with_rnd, fit_rnd, no_rnd))
+        return stats, fitted_policy, bc_loss, rnd_state, rnd_loss, policy
+
+    def fitted(hp: HyperParams, s, fit_out):
+        """``s`` with a fit's outputs and the thresholds ``hp`` sets on them:
+        ``(state, bc loss, rnd loss)``, as ``learn`` returns."""
+        stats, policy, bc_loss, rnd_state, rnd_loss, _ = fit_out
         th = thresholds.compute(hp, dataset_means(hp, policy.params, rnd_state, stats, s.buffer), zero_off)
         s = s.replace(policy=policy, rnd=rnd_state, stats=stats, thresholds=th)
         return s, jnp.mean(bc_loss), rnd_loss
+
+    def learn(hp: HyperParams, s, key: jax.Array, first: bool = False):
+        """Aggregated D -> observation statistics, BC, RND predictor, thresholds.
+        ``first``: the fit on D0, with ``bc_updates_initial`` / ``rnd_updates_initial`` steps.
+        ``s`` is any state with ``LearnerParts``' fields (a ``SessionState``, the host-side
+        gate's ``HostState``); returns ``(s with them refitted, bc loss, rnd loss)``. Each
+        lane fits what its method reads (``reads``)."""
+        return fitted(hp, s, fit(hp, s, key, first, *reads(hp)))
+
+    def kept(hp: HyperParams, s, fit_out):
+        """What ``learn`` would have given a lane of ``hp``'s method from a fit of every
+        member and the RND predictor (``fit_out``) of the state ``s`` before it (``reads``)."""
+        stats, policy, bc_loss, rnd_state, rnd_loss, start = fit_out
+        ensemble, with_rnd = reads(hp)
+        if ensemble is not True:
+            first = jax.tree.map(lambda before, full: before.at[:1].set(full[:1]), start, policy)
+            policy = select_tree(ensemble, policy, first)
+            bc_loss = jnp.where(ensemble, bc_loss, bc_loss[0])
+        if with_rnd is not True and with_rnd is not False:
+            rnd_state = select_tree(with_rnd, rnd_state, s.rnd)
+            rnd_loss = jnp.where(with_rnd, rnd_loss, 0.0)
+        return stats, policy, bc_loss, rnd_state, rnd_loss, start
 
     def new_learner(hp: HyperParams, k_policy: jax.Array, k_rnd: jax.Array) -> LearnerParts:
         """The learner before any data: fresh policy members and RND, identity statistics,
@@ -277,7 +313,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             buffer=buffer_lib.init(cfg.buffer_capacity, obs_dim, space.size, ro.rnd_width(obs_dim)),
         )
 
-    def init(hp: HyperParams, key: jax.Array):
+    def initial_dataset(hp: HyperParams, key: jax.Array):
+        """A fresh learner and D0: ``(state, D0's RoundStats, learn key, evaluation key)``."""
         k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
         s = SessionState(
             iteration=jnp.zeros((), jnp.int32),
@@ -292,9 +329,29 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         _, buf, d0, d0_round = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
                                           s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
-        s, bc_loss, rnd_loss = learn(hp, s, k_learn, first=True)
+        return s, d0_round, k_learn, k_eval
+
+    def evaluated_first(hp: HyperParams, learned, d0_round, k_eval):
+        s, bc_loss, rnd_loss = learned
         perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, iteration_metrics(s, perf, d0_round.of_initial_dataset(), bc_loss, rnd_loss)
+
+    def init(hp: HyperParams, key: jax.Array):
+        s, d0_round, k_learn, k_eval = initial_dataset(hp, key)
+        return evaluated_first(hp, learn(hp, s, k_learn, first=True), d0_round, k_eval)
+
+    def init_lanes(hps: HyperParams, key: jax.Array, over: str = "vmap"):
+        """``init`` of several lanes of one seed (``hps`` with a leading ``[M]`` axis; every
+        lane's ``bc_lr``, ``rnd_lr`` and ``hindsight_prob`` equal, ``check_shared_fit``):
+        their D0 and first fit depend on the seed alone, so they are computed once (every
+        member and the RND predictor), and each lane keeps what ``learn`` would have given
+        it, then sets its thresholds and is evaluated, ``over`` the lanes by ``vmap`` or
+        ``map`` (``lax.map``). Equal to ``vmap(init, (0, None))`` on every field."""
+        hp0 = jax.tree.map(lambda x: x[0], hps)
+        s, d0_round, k_learn, k_eval = initial_dataset(hp0, key)
+        fit_out = fit(hp0, s, k_learn, True, True, trains_rnd)
+        lane = lambda hp: evaluated_first(hp, fitted(hp, s, kept(hp, s, fit_out)), d0_round, k_eval)
+        return jax.vmap(lane)(hps) if over == "vmap" else jax.lax.map(lane, hps)
 
     def iterate(hp: HyperParams, s: SessionState):
         k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
@@ -354,7 +411,18 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         beta = hp.beta0 ** s.iteration.astype(jnp.float32)
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
-    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner)
+    return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner,
+                   init_lanes)
+
+
+SHARED_FIT_FIELDS = ("bc_lr", "rnd_lr", "hindsight_prob")
+
+
+def shares_first_fit(hps: HyperParams) -> bool:
+    """Whether the lanes of ``hps`` (a leading ``[M]`` axis) fit their first policy alike
+    (equal ``SHARED_FIT_FIELDS``), so ``Session.init_lanes`` may compute it once."""
+    return all(np.unique(np.asarray(getattr(hps, f)).reshape(np.shape(hps.beta0)[0], -1), axis=0).shape[0] == 1
+               for f in SHARED_FIT_FIELDS)
 
 
 def select_tree(pred, on_true, on_false):

@@ -125,9 +125,11 @@ HG_HUMAN = {
 # same laps reaches 0.72 after 4k steps (0.59 after 8k: it starts to overfit). On RaceCar
 # and Maze its rounds are SGD-bound (80-93% of a round, BENCHMARKS.md), so the fits are
 # sized for the 15-minute target: 2,500 BC steps on D0 (3,000 gave BC 0.46 on RaceCar),
-# then 300 a round; the RND predictor 500, then 150.
+# then 300 a round, at batch 128 (half the cost of 256 a step on the CPU; from D0, 2,500
+# steps: RaceCar 0.35 against 0.31 at 256, Maze 0.27 against 0.29, 4 seeds each,
+# BENCHMARKS.md); the RND predictor 500, then 150.
 WARM_BC_QUICK = dict(policy_hidden=(128, 128), bc_from_scratch=False, bc_updates_initial=2500,
-                     bc_updates=300, rnd_updates_initial=500, rnd_updates=150,
+                     bc_updates=300, bc_batch_size=128, rnd_updates_initial=500, rnd_updates=150,
                      hyper=dict(bc_lr=3e-3))
 WARM_BC_PAPER = dict(policy_hidden=(256, 256), bc_from_scratch=False, bc_updates_initial=16000,
                      bc_updates=4000, rnd_updates_initial=8000, rnd_updates=2000)

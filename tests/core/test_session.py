@@ -289,3 +289,48 @@ def test_first_fit_has_its_own_update_count():
         np.testing.assert_array_equal(runs["long"][key][0], runs["first_long"][key][0])
     # the second fit has 3 steps, not 120: its (tail-averaged) losses differ
     assert not np.array_equal(runs["long"]["bc_loss"][1], runs["first_long"]["bc_loss"][1])
+
+
+@pytest.mark.parametrize("branches", [True, False])
+def test_init_lanes_shares_d0_and_the_first_fit_and_equals_init_per_lane(branches):
+    """``Session.init_lanes``: one seed's lanes of several methods (Ensemble-DAgger's N
+    members, RND-DAgger's predictor) computed from one D0 and one first fit give what
+    ``init`` gives each lane: counts, D0 and evaluations exactly, the fitted parameters to
+    float32 rounding (the batch of the fit differs), with hindsight relabelling on (each
+    member draws its own goals), with and without ``method_branches``."""
+    from rnd_dagger_jax.session import shares_first_fit
+    methods = ("dagger", "rnd_dagger", "ensemble_dagger", "lazy_dagger")
+    cfg = config("any", method_branches=branches, goal_slice=(0, 2), achieved_slice=(2, 4),
+                 bc_updates=60, rnd_updates=60)
+    hps = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, min_expert_time=2,
+                                                                   hindsight_prob=0.5) for m in methods])
+    assert shares_first_fit(hps)
+    assert not shares_first_fit(hps.replace(bc_lr=hps.bc_lr.at[1].set(1e-4)))
+    session = make_session(ENV, EXPERT, cfg, hps)
+    keys = seed_keys(0, 2)
+    per_lane = jax.jit(jax.vmap(jax.vmap(session.init, in_axes=(None, 0)), in_axes=(0, None)))(hps, keys)
+    over = "map" if branches else "vmap"
+    shared = jax.jit(jax.vmap(lambda h, k: session.init_lanes(h, k, over), in_axes=(None, 0)))(hps, keys)
+    shared = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), shared)  # [seeds, methods] -> [methods, seeds]
+    (s_a, m_a), (s_b, m_b) = per_lane, shared
+    for name in ("dataset_size", "task_performance", "rejected_nonfinite", "episodes", "env_steps"):
+        np.testing.assert_array_equal(getattr(m_b, name), getattr(m_a, name), err_msg=name)
+    for a, b in zip(jax.tree.leaves((s_a.buffer, s_a.counters, s_a.carry.t)),
+                    jax.tree.leaves((s_b.buffer, s_b.counters, s_b.carry.t))):
+        np.testing.assert_array_equal(b, a)
+    for a, b in zip(jax.tree.leaves((s_a.policy.params, s_a.rnd.predictor.params, s_a.stats)),
+                    jax.tree.leaves((s_b.policy.params, s_b.rnd.predictor.params, s_b.stats))):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
+    for name in ("lam", "beta_h", "beta_r", "chi", "tau"):
+        np.testing.assert_allclose(getattr(m_b.thresholds, name), getattr(m_a.thresholds, name),
+                                   rtol=1e-4, atol=1e-7, err_msg=name)
+    np.testing.assert_allclose(m_b.bc_loss, m_a.bc_loss, rtol=1e-5)
+    np.testing.assert_allclose(m_b.rnd_loss, m_a.rnd_loss, rtol=1e-5)
+    # what each lane kept: with branches, only Ensemble-DAgger (lane 2) trained members past
+    # 0 and only RND-DAgger (lane 1) its predictor, the others keeping their initial ones;
+    # without, every lane holds the same fit
+    member1 = np.asarray(jax.tree.leaves(s_b.policy.params)[0])[:, :, 1]  # [methods, seeds, ...]
+    predictor = np.asarray(jax.tree.leaves(s_b.rnd.predictor.params)[0])
+    same = lambda x, i, j: np.array_equal(x[i], x[j])
+    assert same(member1, 0, 3) and same(predictor, 0, 3)
+    assert (same(member1, 0, 2), same(predictor, 0, 1)) == ((False, False) if branches else (True, True))
