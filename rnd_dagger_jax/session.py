@@ -11,7 +11,9 @@
   policy alone;
 * ``run(hp, key) -> (state, metrics [K+1])``: the whole session as one ``lax.scan``;
 * ``evaluate_expert(key)``: the expert-only reference row;
-* ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state.
+* ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state;
+* ``init_lanes(hps, key, over)``: ``init`` of several methods' lanes of one seed, their D0
+  and first fit computed once.
 
 Every function is jittable and vmappable: seeds are ``vmap`` over keys, a grid is ``vmap``
 over ``HyperParams``; ``run_seeds`` does both with a host loop that can checkpoint.
@@ -241,8 +243,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
 
     def fit(hp: HyperParams, s, key: jax.Array, first: bool, every_member, with_rnd):
         """The fits of ``learn`` on the aggregated D: ``(stats, policy, bc loss [N], rnd,
-        rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or True) fits all N policy members,
-        else member 0 alone (its minibatches as in the N fit; the others as they were, the
+        rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or
+        True) fits all N policy members, else member 0 alone (its minibatches as in the N fit; the others as they were, the
         loss member 0's); ``with_rnd`` likewise for the RND predictor."""
         bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
         rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
@@ -342,11 +344,12 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
 
     def init_lanes(hps: HyperParams, key: jax.Array, over: str = "vmap"):
         """``init`` of several lanes of one seed (``hps`` with a leading ``[M]`` axis; every
-        lane's ``bc_lr``, ``rnd_lr`` and ``hindsight_prob`` equal, ``check_shared_fit``):
+        lane's ``bc_lr``, ``rnd_lr`` and ``hindsight_prob`` equal: ``shares_first_fit``):
         their D0 and first fit depend on the seed alone, so they are computed once (every
         member and the RND predictor), and each lane keeps what ``learn`` would have given
         it, then sets its thresholds and is evaluated, ``over`` the lanes by ``vmap`` or
-        ``map`` (``lax.map``). Equal to ``vmap(init, (0, None))`` on every field."""
+        ``map`` (``lax.map``). Equal to ``vmap(init, (0, None))`` on every field (the fitted
+        parameters to float32 rounding: the fit's batch differs)."""
         hp0 = jax.tree.map(lambda x: x[0], hps)
         s, d0_round, k_learn, k_eval = initial_dataset(hp0, key)
         fit_out = fit(hp0, s, k_learn, True, True, trains_rnd)

@@ -180,6 +180,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env"),
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
+    (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
@@ -229,6 +230,8 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     mapped_cfg, vmapped_cfg = rnd["config"], load(vmapped, "rnd_dagger")["config"]
     assert rnd["method_axis"] == "map" and load(vmapped, "rnd_dagger")["method_axis"] == "vmap"
     assert mapped_cfg["method_branches"] is True and vmapped_cfg["method_branches"] is False
+    # each seed's D0 and first fit computed once for the program's lanes (Session.init_lanes)
+    assert rnd["first_fit"] == load(vmapped, "rnd_dagger")["first_fit"] == "shared by the lanes"
     reads = {"bc": (), "rnd_dagger": ("lam",), "ensemble_dagger": ("chi", "tau")}
     for method, keys in reads.items():
         for a, b in zip(load(per_env, method)["iterations"], load(vmapped, method)["iterations"]):
