@@ -28,6 +28,21 @@ def test_tiny_run_prints_every_phase(capsys):
         assert floor > 0 and ratio == pytest.approx(got / floor, abs=0.006 + 0.01 * ratio)
 
 
+def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):
+    """``--method-axis map``: the benchmark's CPU program (methods one after another, each
+    lane computing what its method reads); its round, collection and evaluation are timed."""
+    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
+                      "--seeds", "2", "--method-axis", "map"]) == 0
+    out = capsys.readouterr().out
+    assert "methods mapped" in out and "floors at the same batch" not in out
+    cells = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+             for line in out.splitlines() if line.startswith("| ") and not line.startswith("| phase")}
+    run = {phase: float(cells[phase][1]) for phase in ("iterate (one round)", "collect", "evaluate")}
+    assert run["iterate (one round)"] > 0 and min(run.values()) >= 0  # printed to 0.01 s
+    learning = float(cells["learning (iterate - collect - evaluate)"][1])
+    assert learning == pytest.approx(run["iterate (one round)"] - run["collect"] - run["evaluate"], abs=0.011)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--env", "mars"], "--env: 'mars' not allowed; allowed: racecar, maze, halfcheetah, pointreach"),
     (["--preset", "huge"], "--preset: 'huge' not allowed; allowed: quick, paper, tiny"),
@@ -36,6 +51,9 @@ def test_tiny_run_prints_every_phase(capsys):
     (["--methods", "expert"], "--methods: expert not allowed; allowed: any of bc, dagger, lazy_dagger, "
      "hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+    (["--method-axis", "pmap"], "--method-axis: 'pmap' not allowed; allowed: vmap, map"),
+    (["--method-axis", "map", "--floors"],
+     "--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys):
     assert prof.main(argv) == 2

@@ -3,7 +3,10 @@
     python -m experiments.tools.profile_iteration --env racecar --preset quick
 
 Builds the benchmark's program for ``--methods`` (one ``method="any"`` session over methods
-and ``--seeds`` seeds, as ``experiments.benchmark`` does), runs ``init``, then times, each
+and ``--seeds`` seeds, as ``experiments.benchmark`` does: its ``init`` and ``iterate`` from
+``benchmark.over_methods``, the first fit shared where the lanes fit alike, the methods
+vmapped or, with ``--method-axis map`` as the benchmark runs them on a CPU, mapped one
+after another with ``SessionConfig.method_branches``), runs ``init``, then times, each
 compiled on its own and run twice (the second run is the figure):
 - ``iterate``: one whole round (collect T samples, refit BC and RND, thresholds, evaluate);
 - ``collect``: the round's collection alone (each lane's quota as ``iterate`` sets it);
@@ -19,7 +22,9 @@ Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``
   MLP (all members) at the same batch for the same number of steps on a fixed array, and,
   where the program trains RND, the same for the RND predictor; thresholds and statistics
   have no floor of their own and stay in the session's side.
-The ratio phase / floor says how far each half is from what its raw work costs.
+The ratio phase / floor says how far each half is from what its raw work costs. The floors
+are those of the vmapped program (every lane stepping and fitting every member), so
+``--floors`` goes with ``--method-axis vmap`` only.
 """
 
 from __future__ import annotations
@@ -44,11 +49,18 @@ def parse_args(argv):
     ap.add_argument("--methods", default=",".join(SINGLE))
     ap.add_argument("--floors", action="store_true",
                     help="also time each phase's floor (bare env step, bare optax loop)")
+    ap.add_argument("--method-axis", default="vmap",
+                    help="the program's methods side by side (vmap, default) or one after another "
+                         "(map, the benchmark's CPU default)")
     args = ap.parse_args(argv)
+    cli.check_choice("--method-axis", args.method_axis, ("vmap", "map"))
+    if args.floors and args.method_axis != "vmap":
+        raise ValueError("--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)")
     cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
     cli.check_choice("--preset", args.preset, presets.PRESETS)
     args.methods = args.methods.split(",")
-    groups = presets.method_groups(args.methods)
+    # mapped, Ensemble-DAgger joins the others' program, as in the benchmark's per-env program
+    groups = presets.method_groups(args.methods, "per-env" if args.method_axis == "map" else "split")
     bad = [m for m in args.methods if m not in presets.METHODS or m == "expert"]
     if bad or len(groups) != 1:
         raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
@@ -73,7 +85,11 @@ def main(argv=None) -> int:
 
 
 def profile(args) -> int:
-    cfg, hp, session = presets.method_session(args.env, args.methods, args.preset)
+    from experiments import benchmark
+    from rnd_dagger_jax.session import shares_first_fit
+    mapped = args.method_axis == "map"
+    cfg, hp, session = presets.method_session(args.env, args.methods, args.preset,
+                                              {"method_branches": mapped})
     ro = session.rollout
 
     def collect(hp_m, s):  # the collection of ``iterate``, alone
@@ -84,18 +100,22 @@ def profile(args) -> int:
     def evaluate(hp_m, s):
         return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
 
-    both = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
-    init = jax.jit(jax.vmap(jax.vmap(session.init, in_axes=(None, 0)), in_axes=(0, None)))
-    (state, _), init_first, init_s = timed(init, hp, seed_keys(0, args.seeds, first=args.seed))
+    def both(f):  # [methods, seeds]: methods vmapped or mapped (``benchmark.over_methods``)
+        seeds = jax.vmap(f, in_axes=(None, 0))
+        if mapped:
+            return jax.jit(lambda h, s: jax.lax.map(lambda a: seeds(*a), (h, s)))
+        return jax.jit(jax.vmap(seeds, in_axes=(0, 0)))
+    batched_init, batched_step = benchmark.over_methods(session, args.method_axis, shares_first_fit(hp))
+    (state, _), init_first, init_s = timed(jax.jit(batched_init), hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
-    _, *rows["iterate (one round)"] = timed(both(session.iterate), hp, state)
+    _, *rows["iterate (one round)"] = timed(jax.jit(batched_step), hp, state)
     steps, *rows["collect"] = timed(both(collect), hp, state)
     _, *rows["evaluate"] = timed(both(evaluate), hp, state)
     learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
 
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
           f"methods {','.join(args.methods)}, {args.seeds} seeds; collection frames per lane "
-          f"(method x seed, max): {int(np.max(steps))}")
+          f"(method x seed, max): {int(np.max(steps))}; methods {'mapped' if mapped else 'vmapped'}")
     print("| phase | first call, compile included (s) | run (s) | share of the round |")
     print("|---|---:|---:|---:|")
     it = rows["iterate (one round)"][1]
