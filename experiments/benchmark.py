@@ -604,8 +604,9 @@ def bc_source(methods, dynamic) -> Optional[str]:
     if "bc" not in methods:
         return None
     from rnd_dagger_jax import HyperParams
+    from rnd_dagger_jax.session import SHARED_FIT_FIELDS
     fit = lambda m: tuple(float(getattr(HyperParams.create(method=m, **dynamic[m]), k))
-                          for k in ("bc_lr", "rnd_lr", "hindsight_prob"))
+                          for k in SHARED_FIT_FIELDS)
     return next((m for m in methods if m != "bc" and fit(m) == fit("bc")), None)
 
 

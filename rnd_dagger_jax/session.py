@@ -244,8 +244,9 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
     def fit(hp: HyperParams, s, key: jax.Array, first: bool, every_member, with_rnd):
         """The fits of ``learn`` on the aggregated D: ``(stats, policy, bc loss [N], rnd,
         rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or
-        True) fits all N policy members, else member 0 alone (its minibatches as in the N fit; the others as they were, the
-        loss member 0's); ``with_rnd`` likewise for the RND predictor."""
+        True) fits all N policy members, else member 0 alone (its minibatches as in the N
+        fit; the others as they were, the loss member 0's); ``with_rnd`` likewise for the
+        RND predictor."""
         bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
         rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
@@ -298,7 +299,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             first = jax.tree.map(lambda before, full: before.at[:1].set(full[:1]), start, policy)
             policy = select_tree(ensemble, policy, first)
             bc_loss = jnp.where(ensemble, bc_loss, bc_loss[0])
-        if with_rnd is not True and with_rnd is not False:
+        if not isinstance(with_rnd, bool):  # a traced choice; a static one is the fit's already
             rnd_state = select_tree(with_rnd, rnd_state, s.rnd)
             rnd_loss = jnp.where(with_rnd, rnd_loss, 0.0)
         return stats, policy, bc_loss, rnd_state, rnd_loss, start
@@ -424,8 +425,8 @@ SHARED_FIT_FIELDS = ("bc_lr", "rnd_lr", "hindsight_prob")
 def shares_first_fit(hps: HyperParams) -> bool:
     """Whether the lanes of ``hps`` (a leading ``[M]`` axis) fit their first policy alike
     (equal ``SHARED_FIT_FIELDS``), so ``Session.init_lanes`` may compute it once."""
-    return all(np.unique(np.asarray(getattr(hps, f)).reshape(np.shape(hps.beta0)[0], -1), axis=0).shape[0] == 1
-               for f in SHARED_FIT_FIELDS)
+    values = [np.asarray(getattr(hps, f)) for f in SHARED_FIT_FIELDS]
+    return all(bool((v == v[:1]).all()) for v in values)
 
 
 def select_tree(pred, on_true, on_false):
