@@ -90,6 +90,11 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--first-fit", default="auto",
                    help="each seed's D0 and first fit: shared by a program's lanes (shared; "
                         "auto: where their bc_lr, rnd_lr and hindsight_prob agree) or per-lane")
+    p.add_argument("--wave-width", default="auto",
+                   help="episodes computed side by side where a preset runs an env's episodes in "
+                        "turn (SessionConfig.wave_width; changes no result): auto (the preset's: "
+                        "the paper preset's on every env, none for quick) or an int >= 0 (0: one "
+                        "episode after another, with auto-reset)")
     p.add_argument("--compiler-options", default="default",
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
                         "deterministic (those, and on a GPU XLA's deterministic ops) or none")
@@ -150,6 +155,19 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     for e in envs:
         if args.preset not in presets.ENV_SPECS[e].presets:
             raise BadInput(f"--preset {args.preset!r} is not defined for env {e!r}")
+    if args.wave_width != "auto":
+        try:
+            width = int(args.wave_width)
+        except ValueError:
+            width = -1
+        if width < 0:
+            raise BadInput(f"--wave-width {args.wave_width!r}: allowed: auto or an int >= 0")
+        for e in envs:
+            preset = presets.ENV_SPECS[e].presets[args.preset]
+            if width and (preset.get("n_envs") != 1 or not preset.get("episode_limit")):
+                raise BadInput(f"--wave-width {width}: env {e!r}'s preset {args.preset!r} runs "
+                               f"{preset.get('n_envs')} envs at once; allowed there: auto or 0")
+        args.overrides["wave_width"] = width
     args.envs, args.methods = envs, methods
     args.out = pathlib.Path(args.out or f"results/{args.preset}")
     args.choices, args.applied = load_choices(args)
@@ -199,7 +217,8 @@ def run_descriptor(args) -> dict:
             "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows, "preset": args.preset,
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
             "programs": args.programs, "method_axis": args.method_axis, "first_fit": args.first_fit,
-            "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied}
+            "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied,
+            "wave_width": args.wave_width}
 
 
 def check_out(args, run: dict) -> None:

@@ -45,6 +45,13 @@ class SessionConfig:
     capacity: Optional[int] = None  # None: N0 + K * T
     chunk_steps: int = 16  # env steps per inner lax.scan of the collection loop
     max_steps_per_iteration: Optional[int] = None  # None: 100 * ceil(T / B); a safety stop
+    # Episodes side by side (``Rollout.collect_episodes``): 0, the B envs' loop above; E > 0
+    # (B must be 1): a round's episodes run one after another as the protocol counts them
+    # (quota and step cap in that order), computed E fresh episodes at a time, each at most
+    # ``episode_limit`` frames (the env's time limit). The same rounds for every E; E trades
+    # memory for fewer sequential steps (an accelerator's width).
+    wave_width: int = 0
+    episode_limit: Optional[int] = None
     policy_hidden: Tuple[int, ...] = (256, 256)
     ensemble_size: int = 5  # N, used by ensemble_dagger only (others train one policy)
     bc_updates: int = 1000  # gradient steps of each fit (one fit per iteration)
@@ -257,6 +264,15 @@ def validate_config(cfg: SessionConfig) -> None:
         _positive_int(cfg, "initial_envs")
     if cfg.max_steps_per_iteration is not None:
         _positive_int(cfg, "max_steps_per_iteration")
+    _positive_int(cfg, "wave_width", allow_zero=True)
+    if cfg.wave_width:
+        if cfg.n_envs != 1:
+            raise ValueError(f"SessionConfig.n_envs = {cfg.n_envs!r} is invalid with wave_width = "
+                             f"{cfg.wave_width}; allowed: 1 (episodes run one after another)")
+        if not (isinstance(cfg.episode_limit, int) and not isinstance(cfg.episode_limit, bool)
+                and cfg.episode_limit > 0):
+            raise ValueError(f"SessionConfig.episode_limit = {cfg.episode_limit!r} is invalid with "
+                             f"wave_width = {cfg.wave_width}; allowed: an int > 0 (the env's time limit)")
     need = cfg.initial_size + cfg.collected_per_session
     if cfg.capacity is not None and (not isinstance(cfg.capacity, int) or cfg.capacity < need):
         raise ValueError(

@@ -331,6 +331,121 @@ class Rollout:
             cond, body, (carry, buf, counters, zero, RoundStats.zeros()))
         return carry, buf, counters, stats.replace(labels=buf.count - start_count)
 
+    def wave_bytes(self, obs_dim: int) -> int:
+        """Bytes a seed's wave holds while it runs (``collect_episodes``: every frame of E
+        episodes until they are ordered; 0 without waves), for sizing batches of lanes."""
+        if not self.cfg.wave_width:
+            return 0
+        frames = self.cfg.wave_width * -(-self.cfg.episode_limit // self.cfg.chunk_steps) * self.cfg.chunk_steps
+        floats = obs_dim + self.space.size + self.rnd_width(obs_dim)
+        return frames * (4 * floats + 7 + 4 * 7)  # the rows, 7 flags, 7 counters
+
+    def collect_episodes(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
+                         buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int):
+        """``collect`` for one env whose episodes run one after another (B = 1,
+        ``cfg.wave_width`` = E > 0), computed E at a time.
+
+        The round's episodes ``g = 0, 1, ...`` each start from a fresh reset drawn from
+        ``fold_in(carry.key, g)`` and run to their end or ``cfg.episode_limit`` frames. A wave
+        runs E of them side by side (no auto-reset: an episode's slot stops at its end) until
+        every one has ended or the round's end among them is known. Their frames are then
+        taken in the protocol's order, episode by episode, while the round's labels are under
+        ``quota`` and its frames under ``step_cap``, exactly as one env running the episodes
+        one after another would take them (the frames past that point were computed and are
+        dropped). So D, the counters and ``RoundStats`` do not depend on E (up to float
+        rounding of the batched arithmetic): E buys fewer sequential steps (at most
+        ``episode_limit`` a wave) for width, which an accelerator has and a CPU does not.
+        Returns ``(carry, buf, counters, stats)`` as ``collect`` does; ``carry.episode``
+        holds the id of the round's last episode taken."""
+        E, L, chunk = self.cfg.wave_width, self.cfg.episode_limit, self.cfg.chunk_steps
+        n_chunks = -(-L // chunk)
+        first = carry.episode[0]
+        step = jax.vmap(lambda c: self.gated_step(method, hp, learner, beta, c, c.env_state))
+        steps_at = jnp.arange(n_chunks * chunk, dtype=jnp.int32)  # [L_pad]
+
+        def wave(c):
+            w, buf, counters, added, stats = c
+            g = w * E + jnp.arange(E, dtype=jnp.int32)
+            slots = jax.vmap(lambda i: self.init_carry(jax.random.fold_in(carry.key, i), 1, first + i))(g)
+
+            def unknown(lab, length, ended):
+                """The round's end is not yet known from the finished episodes."""
+                before = jnp.cumsum((~ended).astype(jnp.int32)) - (~ended).astype(jnp.int32) == 0
+                labs = added + jnp.cumsum(lab) - lab
+                frames = stats.frames + jnp.cumsum(length) - length
+                known = before & ((labs + lab >= quota) | (frames + length >= step_cap))
+                return ~jnp.any(known) & ~jnp.all(ended)
+
+            def chunk_cond(cc):
+                t0, _, lab, length, ended, _ = cc
+                return (t0 < L) & unknown(lab, length, ended)
+
+            def advance(fc, t):
+                """Frame ``t`` of every slot: the new slot state and what the frame leaves."""
+                slots, lab, length, ended = fc
+                slots, frame, inc = step(slots)
+                frame = jax.tree.map(lambda x: x[:, 0], frame)  # [E, 1, ...] -> [E, ...]
+                live = ~ended & (t < L)
+                lab = lab + (frame.label & live).astype(jnp.int32)
+                length = length + live.astype(jnp.int32)
+                ended = ended | (live & (frame.done | (t + 1 >= L)))
+                rec = (live, frame.obs, frame.action, frame.rnd_input, frame.label, frame.done,
+                       frame.alarm, frame.nonfinite, frame.nonfinite_obs, frame.out_of_bounds, inc)
+                return (slots, lab, length, ended), rec
+
+            def chunk_body(cc):
+                t0, slots, lab, length, ended, staged = cc
+                (slots, lab, length, ended), recs = jax.lax.scan(
+                    advance, (slots, lab, length, ended), t0 + jnp.arange(chunk, dtype=jnp.int32))
+                staged = jax.tree.map(lambda a, r: jax.lax.dynamic_update_slice_in_dim(a, r, t0, 0),
+                                      staged, recs)
+                return t0 + chunk, slots, lab, length, ended, staged
+
+            zi, zb = jnp.zeros((E,), jnp.int32), jnp.zeros((E,), bool)
+            # what the frames leave, [L_pad, E, ...], for the ordering below
+            rec = jax.eval_shape(advance, (slots, zi, zi, zb), jnp.int32(0))[1]
+            staged = jax.tree.map(lambda x: jnp.zeros((n_chunks * chunk,) + x.shape, x.dtype), rec)
+            _, _, _, _, _, staged = jax.lax.while_loop(
+                chunk_cond, chunk_body, (jnp.int32(0), slots, zi, zi, zb, staged))
+
+            # the protocol's order: episode by episode, frame by frame ([E, L_pad] flattened)
+            order = lambda x: jnp.swapaxes(x, 0, 1).reshape((E * x.shape[0],) + x.shape[2:])
+            live, obs, action, rnd_input, label, done, alarm, nonfinite, nonfinite_obs, oob, inc = \
+                jax.tree.map(order, staged)
+            t = jnp.tile(steps_at, E)
+            episode = jnp.repeat(first + g, n_chunks * chunk)
+            lab = label & live
+            labs_before = added + jnp.cumsum(lab.astype(jnp.int32)) - lab.astype(jnp.int32)
+            frames_before = stats.frames + jnp.cumsum(live.astype(jnp.int32)) - live.astype(jnp.int32)
+            kept = live & (labs_before < quota) & (frames_before < step_cap)
+            buf, n_added, _ = buffer_lib.add(buf, obs, action, rnd_input, lab & kept,
+                                             quota - added, episode, t)
+            count = lambda x: jnp.sum((kept & x).astype(jnp.int32))
+            counters = jax.tree.map(lambda a, b: a + jnp.sum(jnp.where(kept, b, 0)), counters, inc)
+            n_frames = count(jnp.ones_like(kept))
+            stats = stats.replace(
+                frames=stats.frames + n_frames,
+                steps=stats.steps + n_frames,
+                episodes_started=stats.episodes_started + count(t == 0),
+                episodes_finished=stats.episodes_finished + count(done),
+                frame_reached=jnp.maximum(stats.frame_reached, jnp.max(jnp.where(kept, t + 1, 0))),
+                alarm_frames=stats.alarm_frames + count(alarm),
+                nonfinite_measures=stats.nonfinite_measures + count(nonfinite),
+                nonfinite_obs=stats.nonfinite_obs + count(nonfinite_obs),
+                labels_out_of_bounds=stats.labels_out_of_bounds + count(lab & oob))
+            return w + 1, buf, counters, added + n_added, stats
+
+        def more(c):
+            _, _, _, added, stats = c
+            return (added < quota) & (stats.frames < step_cap)
+
+        zero = jnp.zeros((), jnp.int32)
+        w, buf, counters, added, stats = jax.lax.while_loop(
+            more, wave, (zero, buf, counters, zero, RoundStats.zeros()))
+        # ids of the episodes the round took: first, ..., first + episodes_started - 1
+        carry = carry.replace(episode=jnp.full_like(carry.episode, first + stats.episodes_started - 1))
+        return carry, buf, counters, stats.replace(labels=added)
+
     def trace(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry, n_chunks: int):
         """The frames of ``n_chunks * chunk_steps`` gated steps, for pictures: ``Frame`` of
         ``[n_chunks * chunk, B, ...]``. Changes nothing in a session."""

@@ -25,13 +25,20 @@ def test_table4_except_the_overrides():
 @pytest.mark.parametrize("env", presets.ENVS)
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_presets_collect_whole_episodes(env, preset):
-    """B <= T / episode length (DAgger's T labels are whole episodes) and the step cap is
-    STEP_CAP_FACTOR x T / B frames per env (HalfCheetah: 10 x at paper, 4 x at quick)."""
+    """B <= T / episode length (DAgger's T labels are whole episodes); the step cap is
+    STEP_CAP_FACTOR x T / B frames per env (HalfCheetah: 10 x at paper, 4 x at quick). The
+    paper preset runs one env's episodes in turn (B = 1), computed side by side."""
     static, _ = presets.method_settings(env, "dagger", preset)
     b, t = static["n_envs"], static["samples_per_iteration"]
-    assert b * presets.ENV_SPECS[env].episode_length <= t
+    length = presets.ENV_SPECS[env].episode_length
+    assert b * length <= t and static["episode_limit"] == length
     factor = {"paper": 10, "quick": 4}[preset] if env == "halfcheetah" else presets.STEP_CAP_FACTOR
-    assert static["max_steps_per_iteration"] == factor * -(-t // b)
+    cap = static["max_steps_per_iteration"]
+    assert cap == factor * -(-t // b)
+    if preset == "paper":
+        assert b == 1 and 1 <= static["wave_width"] == min(presets.WAVE_WIDTH, cap // length)
+    else:
+        assert static.get("wave_width", 0) == 0
 
 
 def test_protocol_overrides_reach_the_config():
@@ -50,8 +57,8 @@ def test_method_groups():
 
 
 def test_dagger_finishes_episodes_at_the_paper_presets_collection():
-    """RaceCar at the paper preset's B, T and step cap (small fits, one round, one seed):
-    DAgger's round labels whole laps, every env reaching the end of at least one."""
+    """RaceCar at the paper preset's collection (small fits, one round, one seed): DAgger's
+    round labels whole laps, one after another, computed side by side."""
     import numpy as np
     from rnd_dagger_jax import HyperParams, SessionConfig, make_session, metrics_to_numpy, run_seeds, seed_keys
     static, dyn = presets.method_settings("racecar", "dagger", "paper")
@@ -62,9 +69,12 @@ def test_dagger_finishes_episodes_at_the_paper_presets_collection():
     session = make_session(env, expert, SessionConfig(method="dagger", **static), hp)
     _, hist = run_seeds(session, hp, seed_keys(0, 1))
     m = metrics_to_numpy(hist)
-    b, t = static["n_envs"], static["samples_per_iteration"]
-    assert int(m["labels_added"][1, 0]) == t and int(m["collection_steps"][1, 0]) == -(-t // b)
-    # round 1 drives with beta0^0 = 1 (the expert): laps of ~380 decisions end in success
-    assert int(m["episodes_finished"][1, 0]) >= b
+    t = static["samples_per_iteration"]
+    assert static["n_envs"] == 1 and static["wave_width"] > 1
+    assert int(m["labels_added"][1, 0]) == t and int(m["collection_steps"][1, 0]) == t
+    # round 1 drives with beta0^0 = 1 (the expert): laps of ~380 decisions end in success,
+    # one after another: T = 2,000 labels are 5 whole laps and part of a sixth
+    assert int(m["episodes_finished"][1, 0]) >= 3
+    assert int(m["episodes_started"][1, 0]) - int(m["episodes_finished"][1, 0]) in (0, 1)
     assert 300 < int(m["frame_reached"][1, 0]) <= presets.ENV_SPECS["racecar"].episode_length
     assert np.all(m["episodes_started"][1] >= m["episodes_finished"][1])

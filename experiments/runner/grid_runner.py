@@ -211,8 +211,9 @@ class Combination:
         from rnd_dagger_jax import grid, seed_keys
         hp = jax.tree.map(lambda x: x[0], grid.stack([self.mg.points[self.point_ids[0]]], self.mg.base_dynamic))
         out = jax.eval_shape(self.session.run, hp, seed_keys(0, 1)[0])
-        return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(out)
-                   if hasattr(x, "dtype") and not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key))
+        state = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(out)
+                    if hasattr(x, "dtype") and not jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key))
+        return state + self.session.rollout.wave_bytes(out[0].buffer.obs.shape[-1])
 
     def chunk_hp(self, j: int):
         from rnd_dagger_jax import grid

@@ -144,6 +144,22 @@ def whole_episodes(n_envs: int, samples: int, cap_factor: int = STEP_CAP_FACTOR,
     return dict(n_envs=n_envs, samples_per_iteration=samples, max_steps_per_iteration=cap, **kw)
 
 
+# The paper preset's episodes computed side by side (``SessionConfig.wave_width``): at most
+# this many, and no more than the step cap holds whole episodes. It changes no result (the
+# protocol is one env, episodes one after another), only memory against sequential steps.
+WAVE_WIDTH = 64
+
+
+def episodes_in_turn(samples: int, episode_length: int, cap_factor: int = STEP_CAP_FACTOR,
+                     wave_width: int = WAVE_WIDTH, **kw) -> dict:
+    """A preset's collection as one env running its episodes one after another (B = 1, the
+    paper's one game at a time), T samples a round, a cap of ``cap_factor`` x T frames,
+    computed ``min(wave_width, cap // episode_length)`` episodes at a time."""
+    cap = cap_factor * samples
+    return dict(n_envs=1, samples_per_iteration=samples, max_steps_per_iteration=cap,
+                episode_limit=episode_length, wave_width=max(1, min(wave_width, cap // episode_length)), **kw)
+
+
 def _table4(beta, lazy_h, lazy_div, chi, tau, n, lam, hidden, layers, hist, w):
     return {
         "dagger": {"beta0": beta},
@@ -164,9 +180,9 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=2,
                          initial_steps=300, bc_updates=200, rnd_updates=200, n_eval_episodes=8),
             # D0: 10 oracle laps (a lap is ~380 decisions, the time limit 600); BC from it: ~0.66
-            "quick": dict(**whole_episodes(1, 600), n_iterations=3, initial_envs=10,
+            "quick": dict(**whole_episodes(1, 600, episode_limit=600), n_iterations=3, initial_envs=10,
                           initial_steps=400, **WARM_BC_QUICK, n_eval_episodes=32),
-            "paper": dict(**whole_episodes(3, 2000), n_iterations=10, initial_envs=10,
+            "paper": dict(**episodes_in_turn(2000, 600), n_iterations=10, initial_envs=10,
                           initial_steps=400, **WARM_BC_PAPER, n_eval_episodes=256),
         },
     ),
@@ -177,10 +193,10 @@ ENV_SPECS: Dict[str, EnvSpec] = {
         {
             "tiny": dict(n_envs=8, samples_per_iteration=200, n_iterations=2, initial_envs=4,
                          initial_steps=200, goal_slice=(3, 6), achieved_slice=(0, 3), bc_updates=200, rnd_updates=200, n_eval_episodes=8),
-            "quick": dict(**whole_episodes(1, 500), n_iterations=3, initial_envs=16,
+            "quick": dict(**whole_episodes(1, 500, episode_limit=300), n_iterations=3, initial_envs=16,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
                           **WARM_BC_QUICK, n_eval_episodes=32),
-            "paper": dict(**whole_episodes(6, 2000), n_iterations=10, initial_envs=32,
+            "paper": dict(**episodes_in_turn(2000, 300), n_iterations=10, initial_envs=32,
                           initial_steps=300, goal_slice=(3, 6), achieved_slice=(0, 3),
                           **WARM_BC_PAPER, n_eval_episodes=256),
         },
@@ -196,11 +212,10 @@ ENV_SPECS: Dict[str, EnvSpec] = {
             # of 4 episodes a round (a method must label a quarter of its frames to fill
             # T: table.md says when it did not), and one 1000-step evaluation episode per
             # seed and round (noisy per-round returns)
-            "quick": dict(**whole_episodes(1, 1000, cap_factor=4), n_iterations=3, initial_envs=1,
+            "quick": dict(**whole_episodes(1, 1000, cap_factor=4, episode_limit=1000), n_iterations=3, initial_envs=1,
                           initial_steps=1000, **WARM_BC_QUICK, n_eval_episodes=1),
-            # paper: a cap of 10 x T / B = 10 episodes per env and round (each frame of MJX
-            # is a sequential step on the GPU at this B: the cap bounds the round's time)
-            "paper": dict(**whole_episodes(2, 2000, cap_factor=10), n_iterations=10, initial_envs=1,
+            # paper: a cap of 10 x T = 20 episodes a round (all 20 computed side by side)
+            "paper": dict(**episodes_in_turn(2000, 1000, cap_factor=10), n_iterations=10, initial_envs=1,
                           initial_steps=1000, **WARM_BC_PAPER, n_eval_episodes=32),
         },
     ),

@@ -95,7 +95,9 @@ def profile(args) -> int:
     def collect(hp_m, s):  # the collection of ``iterate``, alone
         beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
         quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        return ro.collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3].steps
+        collect = ro.collect_episodes if cfg.wave_width else ro.collect
+        r = collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
+        return r.steps, r.episodes_started
 
     def evaluate(hp_m, s):
         return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
@@ -109,7 +111,7 @@ def profile(args) -> int:
     (state, _), init_first, init_s = timed(jax.jit(batched_init), hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
     _, *rows["iterate (one round)"] = timed(jax.jit(batched_step), hp, state)
-    steps, *rows["collect"] = timed(both(collect), hp, state)
+    (steps, episodes), *rows["collect"] = timed(both(collect), hp, state)
     _, *rows["evaluate"] = timed(both(evaluate), hp, state)
     learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
 
@@ -124,12 +126,16 @@ def profile(args) -> int:
         print(f"| {name} | {first:.1f} | {run:.2f} | {share} |")
     print(f"| learning (iterate - collect - evaluate) | | {learn:.2f} | {learn / it:.0%} |")
     if args.floors:
-        floors(args, cfg, hp, session, state, np.asarray(steps), rows, learn)
+        floors(args, cfg, hp, session, state, np.asarray(steps), np.asarray(episodes), rows, learn)
     return 0
 
 
-def floors(args, cfg, hp, session, state, steps, rows, learn_s) -> None:
-    """Print each phase against its floor (module docstring)."""
+def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> None:
+    """Print each phase against its floor (module docstring). With episodes side by side
+    (``cfg.wave_width`` = E), collection's floor is the bare step at batch lanes x E for
+    ``episode_limit`` steps a wave, as many waves as the lane that took most episodes
+    needed: an upper bound of the steps the waves ran (a wave stops once the round's end
+    is known), so the ratio is a lower bound."""
     import optax
     from rnd_dagger_jax import networks, rnd
 
@@ -148,9 +154,14 @@ def floors(args, cfg, hp, session, state, steps, rows, learn_s) -> None:
             return s.obs
         return timed(jax.jit(run), jax.random.key(1))[2]
 
-    executed = int(steps.max()) * lanes * n_envs
-    labelled = int(steps.sum()) * n_envs
-    collect_floor = bare_steps(lanes * n_envs, int(steps.max()))
+    if cfg.wave_width:  # B = 1; the batch is E episodes a lane, for whole waves
+        waves = -(-int(episodes.max()) // cfg.wave_width)
+        n_envs, seq = cfg.wave_width, waves * cfg.episode_limit
+    else:
+        seq = int(steps.max())
+    executed = seq * lanes * n_envs
+    labelled = int(steps.sum()) * (1 if cfg.wave_width else n_envs)
+    collect_floor = bare_steps(lanes * n_envs, seq)
     eval_floor = bare_steps(lanes * e, cfg.eval_steps)
 
     def bare_fit(net, in_size: int, out_size: int, members: int, lr: float, n_updates: int, batch: int):

@@ -216,3 +216,58 @@ def test_seed_keys_first_seed():
     assert not (held[:, None] == a[None]).all(-1).any()
     with pytest.raises(ValueError, match=r"^seed_keys: first = -1 is invalid; allowed: an int >= 0$"):
         seed_keys(0, 2, first=-1)
+
+
+# --- episodes in turn, computed side by side (SessionConfig.wave_width) -------------------
+
+def wave_run(width, method="rnd_dagger"):
+    hp = HyperParams.create(method=method, lambda_factor=1.0)
+    cfg = config(method, wave_width=width, episode_limit=40, n_iterations=1)
+    state, hist = run_seeds(make_session(ENV, EXPERT, cfg, hp), hp, seed_keys(0, 1))
+    return jax.tree.map(lambda x: np.asarray(x[0]), state.buffer), metrics_to_numpy(hist)
+
+
+@pytest.fixture(scope="module")
+def waves():
+    return {w: wave_run(w) for w in (1, 8)}
+
+
+def test_waves_give_the_same_round_at_any_width(waves):
+    """E = 1 (episodes one after another) and E = 8 (computed 8 at a time, the frames past
+    the round's end dropped): the same counts and the same rows, to float rounding."""
+    (b1, m1), (b8, m8) = waves[1], waves[8]
+    for k in ("labels_added", "round_frames", "collection_steps", "episodes_started", "episodes_finished",
+              "frame_reached", "alarm_frames", "context_switches", "total_expert_time", "dataset_size"):
+        np.testing.assert_array_equal(m1[k], m8[k], err_msg=k)
+    assert int(m1["labels_added"][1, 0]) == 80 and int(m1["episodes_started"][1, 0]) > 8  # several waves
+    n = int(b1.count)
+    assert n == int(b8.count) == 80 + 80
+    np.testing.assert_array_equal(b1.episode[:n], b8.episode[:n])
+    np.testing.assert_array_equal(b1.t[:n], b8.t[:n])
+    np.testing.assert_allclose(b1.obs[:n], b8.obs[:n], atol=1e-5)
+    np.testing.assert_allclose(b1.action[:n], b8.action[:n], atol=1e-5)
+
+
+def test_waves_take_episodes_in_turn(waves):
+    """The round's rows come episode after episode (ids increasing from the round's first,
+    frames increasing within each), and its frames are the episodes' frames up to the
+    quota: every episode but the last finished."""
+    buf, m = waves[8]
+    rows = slice(80, 160)
+    ep, t = buf.episode[rows], buf.t[rows]
+    assert (np.diff(ep) >= 0).all() and ((np.diff(t) > 0) | (np.diff(ep) > 0)).all()
+    assert int(m["episodes_started"][1, 0]) - int(m["episodes_finished"][1, 0]) in (0, 1)
+    assert int(m["frame_reached"][1, 0]) <= 40
+
+
+@pytest.mark.parametrize("kw,message", [
+    (dict(n_envs=2, episode_limit=40), "SessionConfig.n_envs = 2 is invalid with wave_width = 4; "
+                                       "allowed: 1 (episodes run one after another)"),
+    (dict(n_envs=1), "SessionConfig.episode_limit = None is invalid with wave_width = 4; allowed: "
+                     "an int > 0 (the env's time limit)"),
+])
+def test_wave_config_is_validated(kw, message):
+    cfg = config("dagger", wave_width=4, **kw)
+    with pytest.raises(ValueError) as e:
+        make_session(ENV, EXPERT, cfg)
+    assert str(e.value) == message
