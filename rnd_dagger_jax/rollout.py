@@ -17,6 +17,11 @@ that hits the step cap first has not filled its quota), frames visited, episodes
 finished, the furthest frame reached, alarms, non-finite measures and observations, and
 labels outside the action space (``spaces.in_bounds``: the policy cannot reach them).
 
+With B = 1, ``collect_episodes`` (``SessionConfig.wave_width`` = E > 0) gives the same rounds
+with E episodes computed side by side: the protocol's order is kept (episode after episode,
+the round ending where the quota or the cap falls), and an accelerator's width replaces
+sequential steps.
+
 Auto-reset uses a pool of fresh reset states drawn once per chunk (one ``reset`` per env per
 chunk, not per step, since a physics reset can cost as much as a step).
 """

@@ -21,9 +21,13 @@ The literal reading (threshold 0: the expert drives every frame) stays available
 The collection protocol (``rnd_dagger_jax/rollout.py``): each round starts from fresh
 resets and runs whole episodes until its T labels are in. Each preset's B (``n_envs``) is at
 most T / the env's episode time limit (``EnvSpec.episode_length``), so that DAgger's T labels
-are whole episodes; the width of the accelerator comes from seeds x methods. The step cap
-is ``STEP_CAP_FACTOR`` x T / B frames per env (on HalfCheetah 10 x at the paper preset and 4 x
-at the quick one, where each frame is an MJX step): a method
+are whole episodes; the width of the accelerator comes from seeds x methods. The paper
+preset runs B = 1, the paper's one game at a time: a round's episodes one after another,
+computed ``WAVE_WIDTH`` (at most) side by side (``SessionConfig.wave_width``; the frames past
+the round's end are dropped, and no result depends on the width), so a round costs at most
+one episode's sequential steps a wave. The quick preset runs B = 1 with auto-reset, one
+frame after another (on a CPU width is not free). The step cap is ``STEP_CAP_FACTOR`` x T / B
+frames per env (on HalfCheetah 10 x at the paper preset and 4 x at the quick one): a method
 that labels fewer than one frame in that many may stop short of T, and the metrics and
 table.md say so.
 """
