@@ -62,15 +62,17 @@ def test_dagger_finishes_episodes_at_the_paper_presets_collection():
     import numpy as np
     from rnd_dagger_jax import HyperParams, SessionConfig, make_session, metrics_to_numpy, run_seeds, seed_keys
     static, dyn = presets.method_settings("racecar", "dagger", "paper")
+    # 8 episodes side by side instead of the preset's 64: the same round (the width changes
+    # no result: tests/core/test_protocol_fair.py), less work for a CPU
     static.update(n_iterations=1, bc_updates_initial=50, bc_updates=50, n_eval_episodes=2,
-                  eval_steps=10, policy_hidden=(32,))
+                  eval_steps=10, policy_hidden=(32,), wave_width=8)
     env, expert = presets.ENV_SPECS["racecar"].build()
     hp = HyperParams.create(**dyn)
     session = make_session(env, expert, SessionConfig(method="dagger", **static), hp)
     _, hist = run_seeds(session, hp, seed_keys(0, 1))
     m = metrics_to_numpy(hist)
     t = static["samples_per_iteration"]
-    assert static["n_envs"] == 1 and static["wave_width"] > 1
+    assert static["n_envs"] == 1
     assert int(m["labels_added"][1, 0]) == t and int(m["collection_steps"][1, 0]) == t
     # round 1 drives with beta0^0 = 1 (the expert): laps of ~380 decisions end in success,
     # one after another: T = 2,000 labels are 5 whole laps and part of a sixth
