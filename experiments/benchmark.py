@@ -165,7 +165,7 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         for e in envs:
             preset = presets.ENV_SPECS[e].presets[args.preset]
             if width and (preset.get("n_envs") != 1 or not preset.get("episode_limit")):
-                raise BadInput(f"--wave-width {width}: env {e!r}'s preset {args.preset!r} runs "
+                raise BadInput(f"--wave-width {width}: the {args.preset} preset of env {e!r} runs "
                                f"{preset.get('n_envs')} envs at once; allowed there: auto or 0")
         args.overrides["wave_width"] = width
     args.envs, args.methods = envs, methods

@@ -181,6 +181,9 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
     (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),
+    (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
+    (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
+     "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
