@@ -195,7 +195,9 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
                              cfg.rnd_updates, cfg.rnd_batch_size)
     collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
     print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
-          f"batch {lanes * n_envs}, {labelled} of them in lanes still collecting; evaluation "
+          f"batch {lanes * n_envs}, {labelled} of them "
+          + ("taken by the rounds (the rest computed past their ends); " if cfg.wave_width
+             else "in lanes still collecting; ") + "evaluation "
           f"{lanes * e * cfg.eval_steps} at batch {lanes * e}; BC {cfg.bc_updates} steps of "
           f"{lanes * cfg.n_members} MLPs {tuple(cfg.policy_hidden)} at batch {cfg.bc_batch_size}"
           + (f"; RND {cfg.rnd_updates} steps at batch {cfg.rnd_batch_size}" if rnd_floor else "") + ")")
