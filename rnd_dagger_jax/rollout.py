@@ -125,6 +125,12 @@ class Frame(NamedTuple):
     out_of_bounds: jax.Array  # bool: the expert's label lies outside the action space
 
 
+def _before(x: jax.Array) -> jax.Array:
+    """Exclusive prefix sum of ``x [M]`` (bool or int) as int32: entry i sums ``x[:i]``."""
+    x = x.astype(jnp.int32)
+    return jnp.cumsum(x) - x
+
+
 def select(pred: jax.Array, on_true, on_false):
     """Tree-wise ``where`` with ``pred [B]`` broadcast over trailing axes."""
     def sel(a, b):
@@ -336,6 +342,13 @@ class Rollout:
             cond, body, (carry, buf, counters, zero, RoundStats.zeros()))
         return carry, buf, counters, stats.replace(labels=buf.count - start_count)
 
+    def collect_round(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
+                      buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int):
+        """A round's collection under the config's protocol: ``collect_episodes`` when
+        ``cfg.wave_width`` > 0, else ``collect`` (same arguments and returns)."""
+        collect = self.collect_episodes if self.cfg.wave_width else self.collect
+        return collect(method, hp, learner, beta, carry, buf, counters, quota, step_cap)
+
     def wave_bytes(self, obs_dim: int) -> int:
         """Bytes a seed's wave holds while it runs (``collect_episodes``: every frame of E
         episodes until they are ordered; 0 without waves), for sizing batches of lanes."""
@@ -375,9 +388,9 @@ class Rollout:
 
             def unknown(lab, length, ended):
                 """The round's end is not yet known from the finished episodes."""
-                before = jnp.cumsum((~ended).astype(jnp.int32)) - (~ended).astype(jnp.int32) == 0
-                labs = added + jnp.cumsum(lab) - lab
-                frames = stats.frames + jnp.cumsum(length) - length
+                before = _before(~ended) == 0  # every earlier episode has ended
+                labs = added + _before(lab)
+                frames = stats.frames + _before(length)
                 known = before & ((labs + lab >= quota) | (frames + length >= step_cap))
                 return ~jnp.any(known) & ~jnp.all(ended)
 
@@ -420,9 +433,7 @@ class Rollout:
             t = jnp.tile(steps_at, E)
             episode = jnp.repeat(first + g, n_chunks * chunk)
             lab = label & live
-            labs_before = added + jnp.cumsum(lab.astype(jnp.int32)) - lab.astype(jnp.int32)
-            frames_before = stats.frames + jnp.cumsum(live.astype(jnp.int32)) - live.astype(jnp.int32)
-            kept = live & (labs_before < quota) & (frames_before < step_cap)
+            kept = live & (added + _before(lab) < quota) & (stats.frames + _before(live) < step_cap)
             buf, n_added, _ = buffer_lib.add(buf, obs, action, rnd_input, lab & kept,
                                              quota - added, episode, t)
             count = lambda x: jnp.sum((kept & x).astype(jnp.int32))

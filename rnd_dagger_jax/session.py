@@ -367,8 +367,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
             beta = hp.beta0 ** s.iteration.astype(jnp.float32)
             quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
-            collect = ro.collect_episodes if cfg.wave_width else ro.collect
-            carry, buf, counters, r = collect(
+            carry, buf, counters, r = ro.collect_round(
                 method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
             s = s.replace(buffer=buf, counters=counters)
             learned, bc_loss, rnd_loss = learn(hp, s, k_learn)

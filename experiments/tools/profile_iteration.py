@@ -95,8 +95,8 @@ def profile(args) -> int:
     def collect(hp_m, s):  # the collection of ``iterate``, alone
         beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
         quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        collect = ro.collect_episodes if cfg.wave_width else ro.collect
-        r = collect(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)[3]
+        r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota,
+                             cfg.step_cap)[3]
         return r.steps, r.episodes_started
 
     def evaluate(hp_m, s):
