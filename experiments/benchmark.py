@@ -47,7 +47,7 @@ EXIT_BAD_INPUT = 2
 SCHEMA_FIELDS = ("dataset_size", "task_performance", "context_switches", "expert_frames",
                  "total_expert_time")
 EXTRA_FIELDS = ("watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps",
-                "labels_added", "round_frames", "episodes_started", "episodes_finished",
+                "labels_added", "round_frames", "episodes_started", "episodes_finished", "episodes_cut",
                 "frame_reached", "alarm_frames", "nonfinite_measures", "nonfinite_returns",
                 "nonfinite_obs", "labels_out_of_bounds")
 
@@ -400,7 +400,7 @@ class Program:
     def __init__(self, env_name: str, methods: list, args, run: dict):
         from experiments.runner import checkpoint, presets
         from rnd_dagger_jax import HyperParams, make_session, seed_keys
-        from rnd_dagger_jax.session import SHARED_FIT_FIELDS, shares_first_fit
+        from rnd_dagger_jax.session import shares_first_fit
 
         self.env_name, self.methods, self.args = env_name, methods, args
         self.lead = next((m for m in methods if m != "bc"), methods[0])  # its times are the program's
@@ -409,11 +409,7 @@ class Program:
         if self.done:
             return
         spec = presets.ENV_SPECS[env_name]
-        _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides, args.choices)
-        # BC trains only on D0: its session is derived from the initial state of a lane
-        # that fits its first policy the same way (session.bc_row), so it needs no lane.
-        self.bc_from = bc_source(methods, dynamic)
-        self.lanes = [m for m in methods if not (m == "bc" and self.bc_from)]
+        dynamic, self.bc_from, self.lanes = program_lanes(env_name, methods, args)
         # lanes run one after another (--method-axis map): each computes what its method reads
         branches = {"method_branches": args.method_axis == "map"}
         self.cfg, self.hp, _ = presets.method_batch(env_name, self.lanes, args.preset,
@@ -421,11 +417,9 @@ class Program:
         cfg = self.cfg
         env, expert = spec.build()
         self.session = make_session(env, expert, cfg, self.hp)
-        # D0 and the first fit once per seed (--first-fit)
+        # D0 and the first fit once per seed (--first-fit; "shared" where the lanes cannot
+        # share was refused before the run started: check_first_fit)
         self.shared_fit = args.first_fit != "per-lane" and shares_first_fit(self.hp)
-        if args.first_fit == "shared" and not self.shared_fit:
-            raise BadInput(f"--first-fit shared: the lanes {', '.join(self.lanes)} of {env_name} do not "
-                           f"fit alike (their {', '.join(SHARED_FIT_FIELDS)} differ); allowed here: auto, per-lane")
         self.configs = {m: {**_config_record(dataclasses.replace(cfg, method=m), {**dynamic[m]}),
                             "not_table4": presets.hyperparameter_sources(env_name, m, args.preset,
                                                                          args.choices, args.overrides),
@@ -616,6 +610,36 @@ def over_methods(session, method_axis: str, shared: bool = False):
     return init_lanes, iterate_lanes
 
 
+def program_lanes(env_name: str, methods, args):
+    """A program's ``(each method's HyperParams kwargs, the method BC's session is derived
+    from or None, the methods that run as lanes)``. BC trains only on D0: its session is
+    derived from the initial state of a lane that fits its first policy the same way
+    (``session.bc_row``), so it needs no lane of its own."""
+    from experiments.runner import presets
+    _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides, args.choices)
+    bc_from = bc_source(methods, dynamic)
+    return dynamic, bc_from, [m for m in methods if not (m == "bc" and bc_from)]
+
+
+def check_first_fit(args) -> None:
+    """``--first-fit shared`` where a program's lanes do not fit their first policy alike
+    (``session.shares_first_fit``): refused before anything is written or compiled."""
+    if args.first_fit != "shared":
+        return
+    import jax
+    import jax.numpy as jnp
+    from experiments.runner import presets
+    from rnd_dagger_jax import HyperParams
+    from rnd_dagger_jax.session import SHARED_FIT_FIELDS, shares_first_fit
+    for e in args.envs:
+        for group in presets.method_groups([m for m in args.methods if m != "expert"], args.programs):
+            dynamic, _, lanes = program_lanes(e, group, args)
+            hp = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, **dynamic[m]) for m in lanes])
+            if not shares_first_fit(hp):
+                raise BadInput(f"--first-fit shared: the lanes {', '.join(lanes)} of {e} do not fit alike "
+                               f"(their {', '.join(SHARED_FIT_FIELDS)} differ); allowed here: auto, per-lane")
+
+
 def bc_source(methods, dynamic) -> Optional[str]:
     """The first other method of a program whose first fit is BC's (same learning rates and
     hindsight probability), from which BC's session can be derived; None if BC is not in
@@ -715,6 +739,7 @@ def main(argv=None) -> int:
         args = parse_args(argv)
         run = run_descriptor(args)
         check_out(args, run)
+        check_first_fit(args)
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -117,12 +117,15 @@ def short_rounds(result: dict) -> int:
 def protocol_markdown(results, envs, methods) -> list:
     """What each collecting method's rounds did: the quota filled or not, episodes, how far
     into an episode collection went, the alarm rate, non-finite measures and returns."""
-    rows = []
+    rows, cut = [], []
     for env in envs:
         for m in methods:
             r = results.get((env, m))
             if r is None or m not in COLLECTING or not _rounds(r, "labels_added").size:
                 continue
+            n_cut = int(_rounds(r, "episodes_cut").sum())
+            if n_cut:
+                cut.append(f"{env} {presets.METHOD_NAMES[m]}: {n_cut}")
             labels, frames = _rounds(r, "labels_added"), _rounds(r, "round_frames")
             alarm = _rounds(r, "alarm_frames") / np.maximum(frames, 1)
             quota = r["config"].get("samples_per_iteration")
@@ -148,7 +151,9 @@ def protocol_markdown(results, envs, methods) -> list:
             "| env | method | T | fewest labels in a round | short | episodes finished / round "
             "| furthest frame / round | frames / round | alarm % per round | non-finite measures | non-finite returns "
             "| non-finite observations | labels out of bounds |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"] + rows
+            "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|"] + rows + (
+        ["", "Episodes cut at `SessionConfig.episode_limit` before the env ended them (all rounds "
+         "and seeds; not counted as finished): " + "; ".join(cut) + "."] if cut else [])
 
 
 def _at_size(result: dict, field: str, size: float) -> np.ndarray:

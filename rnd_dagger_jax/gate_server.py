@@ -74,7 +74,7 @@ _OPS: Dict[str, Tuple[Dict[str, str], Dict[str, str]]] = {
 OPS = tuple(_OPS)
 _METRIC_INTS = ("iteration", "dataset_size", "context_switches", "expert_frames", "total_expert_time",
                 "watched_frames", "env_steps", "episodes", "rejected_nonfinite", "collection_steps",
-                "labels_added", "round_frames", "episodes_started", "episodes_finished", "frame_reached",
+                "labels_added", "round_frames", "episodes_started", "episodes_finished", "episodes_cut", "frame_reached",
                 "alarm_frames", "nonfinite_measures", "nonfinite_obs", "labels_out_of_bounds",
                 "nonfinite_returns")
 

@@ -87,6 +87,7 @@ class RoundStats:
     steps: jax.Array  # frames per env (the while loop's steps)
     episodes_started: jax.Array  # episodes that had at least one frame in the round
     episodes_finished: jax.Array  # episodes that ended (done) in the round
+    episodes_cut: jax.Array  # episodes stopped at ``cfg.episode_limit`` before the env ended them
     frame_reached: jax.Array  # furthest frame of an episode reached (1-based)
     alarm_frames: jax.Array  # frames on which the method's trigger fired
     nonfinite_measures: jax.Array  # frames whose gate measure was NaN or infinite
@@ -96,7 +97,7 @@ class RoundStats:
     @staticmethod
     def zeros() -> "RoundStats":
         z = jnp.zeros((), jnp.int32)
-        return RoundStats(z, z, z, z, z, z, z, z, z, z)
+        return RoundStats(z, z, z, z, z, z, z, z, z, z, z)
 
     def of_initial_dataset(self) -> "RoundStats":
         """What iteration 0's metrics report of D0's collection: its steps, non-finite
@@ -444,6 +445,7 @@ class Rollout:
                 steps=stats.steps + n_frames,
                 episodes_started=stats.episodes_started + count(t == 0),
                 episodes_finished=stats.episodes_finished + count(done),
+                episodes_cut=stats.episodes_cut + count((t + 1 >= L) & ~done),
                 frame_reached=jnp.maximum(stats.frame_reached, jnp.max(jnp.where(kept, t + 1, 0))),
                 alarm_frames=stats.alarm_frames + count(alarm),
                 nonfinite_measures=stats.nonfinite_measures + count(nonfinite),

@@ -70,6 +70,7 @@ class IterationMetrics:
     round_frames: jax.Array
     episodes_started: jax.Array
     episodes_finished: jax.Array
+    episodes_cut: jax.Array  # episodes stopped at SessionConfig.episode_limit before their end
     frame_reached: jax.Array
     alarm_frames: jax.Array
     nonfinite_measures: jax.Array
@@ -93,7 +94,7 @@ def iteration_metrics(s, perf, r: RoundStats, bc_loss, rnd_loss) -> IterationMet
         env_steps=c.env_steps, episodes=c.episodes, rejected_nonfinite=c.rejected_nonfinite,
         collection_steps=r.steps, labels_added=r.labels, round_frames=r.frames,
         episodes_started=r.episodes_started, episodes_finished=r.episodes_finished,
-        frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
+        episodes_cut=r.episodes_cut, frame_reached=r.frame_reached, alarm_frames=r.alarm_frames,
         nonfinite_measures=r.nonfinite_measures, nonfinite_obs=r.nonfinite_obs,
         labels_out_of_bounds=r.labels_out_of_bounds, nonfinite_returns=perf[1],
         bc_loss=bc_loss, rnd_loss=rnd_loss, thresholds=s.thresholds,
@@ -496,7 +497,9 @@ def round_warnings(i: int, cfg: SessionConfig, hp: HyperParams, m: IterationMetr
                                                  f"{cfg.action_space!r} (the policy cannot reach them)"),
                         ("nonfinite_obs", "frames with a non-finite observation"),
                         ("nonfinite_measures", "frames with a non-finite gate measure (the expert drove)"),
-                        ("nonfinite_returns", "evaluation episodes with a non-finite return")):
+                        ("nonfinite_returns", "evaluation episodes with a non-finite return"),
+                        ("episodes_cut", f"episodes cut at SessionConfig.episode_limit = {cfg.episode_limit} "
+                                         "frames before the env ended them")):
         v = np.asarray(getattr(m, field))
         if v.any():
             out.append(f"round {i}: {int(v.sum())} {what} ({field}, in {int((v > 0).sum())} of {n} seeds)")

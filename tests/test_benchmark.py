@@ -190,6 +190,20 @@ def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert capsys.readouterr().err.strip() == f"error: {message}"
 
 
+def test_first_fit_shared_where_lanes_differ_is_refused_before_the_run(monkeypatch, capsys, tmp_path):
+    """Lanes that do not fit alike (here: as ``shares_first_fit`` would say of lanes whose
+    learning rates differ) cannot share a first fit: refused with nothing written."""
+    from rnd_dagger_jax import session
+    monkeypatch.setattr(session, "shares_first_fit", lambda hp: False)
+    out = tmp_path / "x"
+    code = benchmark.main(["--envs", "pointreach", "--methods", "bc,dagger,rnd_dagger", "--preset", "tiny",
+                           "--first-fit", "shared", "--out", str(out)])
+    assert code == 2 and not out.exists()
+    assert capsys.readouterr().err.strip() == (
+        "error: --first-fit shared: the lanes dagger, rnd_dagger of pointreach do not fit alike (their bc_lr, "
+        "rnd_lr, hindsight_prob differ); allowed here: auto, per-lane")
+
+
 def test_out_holding_another_run_is_refused(finished, capsys):
     assert run(finished) == 2
     assert "already holds a run" in capsys.readouterr().err

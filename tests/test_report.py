@@ -37,6 +37,15 @@ def test_short_quota_is_marked_and_sets_no_equal_size():
     assert "**pointreach** at dataset size 100:" in table
     assert "| RND-DAgger | 0.600 ± 0.100 | 5 ± 1 | 80 ± 0 |" in table
     assert "| Lazy-DAgger (reached only 40: its last value) | 0.400 ± 0.000 |" in table
+    assert "Episodes cut" not in table  # none in these results
+
+
+def test_cut_episodes_are_named():
+    r = result("dagger", [[20, 20], [60, 60]], [[40, 40]], [[0.1, 0.1], [0.2, 0.2]])
+    r["iterations"][1]["episodes_cut"] = [3, 1]
+    table = report.table_markdown({("pointreach", "dagger"): r}, "tiny")
+    assert ("Episodes cut at `SessionConfig.episode_limit` before the env ended them (all rounds and "
+            "seeds; not counted as finished): pointreach DAgger: 4.") in table
 
 
 def test_equal_size_interpolates_between_rounds():

@@ -271,3 +271,19 @@ def test_wave_config_is_validated(kw, message):
     with pytest.raises(ValueError) as e:
         make_session(ENV, EXPERT, cfg)
     assert str(e.value) == message
+
+
+def test_waves_count_episodes_cut_at_the_episode_limit(waves):
+    """An ``episode_limit`` shorter than the env's episodes stops them there: each such
+    episode is counted in ``episodes_cut`` (not as finished) and warned about; at the env's
+    own limit (40) none is."""
+    assert int(waves[8][1]["episodes_cut"].sum()) == 0
+    hp = HyperParams.create(method="dagger")
+    cfg = config("dagger", wave_width=4, episode_limit=4, n_iterations=1)
+    with pytest.warns(RuntimeWarning, match=r"round 1: 20 episodes cut at SessionConfig.episode_limit = 4 "
+                                         r"frames before the env ended them \(episodes_cut, in 1 of 1 seeds\)"):
+        _, hist = run_seeds(make_session(ENV, EXPERT, cfg, hp), hp, seed_keys(0, 1))
+    m = metrics_to_numpy(hist)
+    assert int(m["labels_added"][1, 0]) == 80 and int(m["episodes_started"][1, 0]) == 20
+    assert int(m["episodes_cut"][1, 0]) == 20 and int(m["episodes_finished"][1, 0]) == 0
+    assert int(m["frame_reached"][1, 0]) == 4
