@@ -62,7 +62,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmark", description=__doc__.split("\n")[0])
     p.add_argument("--envs", default=",".join(presets.ENVS))
     p.add_argument("--methods", default=",".join(presets.METHODS))
-    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--seeds", type=int, default=None,
+                   help="seeds per session (default: the preset's, presets.PRESET_SEEDS: quick 4, paper 8)")
     p.add_argument("--seed", type=int, default=0,
                    help="first seed: seeds N..N+seeds-1 run (default 0; tune on 1000+)")
     p.add_argument("--zero-factors", default="off",
@@ -113,7 +114,7 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             raise BadInput(f"--methods: unknown method {m!r}; allowed: {', '.join(presets.METHODS)}")
     if not envs or not methods:
         raise BadInput("--envs and --methods need at least one name each")
-    if args.seeds < 1:
+    if args.seeds is not None and args.seeds < 1:
         raise BadInput(f"--seeds {args.seeds}: allowed values are integers >= 1")
     if args.seed < 0:
         raise BadInput(f"--seed {args.seed}: allowed values are integers >= 0")
@@ -152,6 +153,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             args.programs = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
     if args.preset not in presets.PRESETS:
         raise BadInput(f"--preset {args.preset!r}: allowed: quick, paper")
+    if args.seeds is None:
+        args.seeds = presets.PRESET_SEEDS[args.preset]
     for e in envs:
         if args.preset not in presets.ENV_SPECS[e].presets:
             raise BadInput(f"--preset {args.preset!r} is not defined for env {e!r}")

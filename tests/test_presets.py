@@ -26,13 +26,13 @@ def test_table4_except_the_overrides():
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_presets_collect_whole_episodes(env, preset):
     """B <= T / episode length (DAgger's T labels are whole episodes); the step cap is
-    STEP_CAP_FACTOR x T / B frames per env (HalfCheetah: 10 x at paper, 4 x at quick). The
+    STEP_CAP_FACTOR x T / B frames per env (HalfCheetah: 10 x at paper, 2 x at quick). The
     paper preset runs one env's episodes in turn (B = 1), computed side by side."""
     static, _ = presets.method_settings(env, "dagger", preset)
     b, t = static["n_envs"], static["samples_per_iteration"]
     length = presets.ENV_SPECS[env].episode_length
     assert b * length <= t and static["episode_limit"] == length
-    factor = {"paper": 10, "quick": 4}[preset] if env == "halfcheetah" else presets.STEP_CAP_FACTOR
+    factor = {"paper": 10, "quick": 2}[preset] if env == "halfcheetah" else presets.STEP_CAP_FACTOR
     cap = static["max_steps_per_iteration"]
     assert cap == factor * -(-t // b)
     if preset == "paper":

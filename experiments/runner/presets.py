@@ -43,6 +43,10 @@ ENVS = ("racecar", "maze", "halfcheetah")
 TEST_ENVS = ("pointreach",)  # for the tests; not part of the default run
 METHODS = ("expert", "bc", "dagger", "lazy_dagger", "ensemble_dagger", "hg_dagger", "rnd_dagger")
 PRESETS = ("quick", "paper", "tiny")
+# The benchmark's seeds per session when --seeds is not given. The paper's 8 on the paper
+# preset; 4 on the quick one, which is sized for two CPU cores and 15 minutes (a CPU pays
+# for every lane: a quick round takes 0.54x the time at 4 seeds as at 8, BENCHMARKS.md).
+PRESET_SEEDS = {"quick": 4, "paper": 8, "tiny": 8}
 
 METHOD_NAMES = {
     "expert": "Expert", "bc": "BC", "dagger": "DAgger", "lazy_dagger": "Lazy-DAgger",
@@ -213,10 +217,12 @@ ENV_SPECS: Dict[str, EnvSpec] = {
                          initial_steps=100, bc_updates=100, rnd_updates=100, n_eval_episodes=2),
             # D0: one expert episode (BC from 3 or more already matches the expert).
             # Quick (MJX on two CPU cores runs ~5k steps/s): one env, T = one episode, a cap
-            # of 4 episodes a round (a method must label a quarter of its frames to fill
-            # T: table.md says when it did not), and one 1000-step evaluation episode per
-            # seed and round (noisy per-round returns)
-            "quick": dict(**whole_episodes(1, 1000, cap_factor=4, episode_limit=1000), n_iterations=3, initial_envs=1,
+            # of 2 episodes a round (a method must label half of its frames to fill T; the
+            # gated methods label 4-17% and stop short either way: table.md says so; the
+            # round's collection, MJX steps one after another, is 73% of a CPU round:
+            # BENCHMARKS.md), and one 1000-step evaluation episode per seed and round (noisy
+            # per-round returns)
+            "quick": dict(**whole_episodes(1, 1000, cap_factor=2, episode_limit=1000), n_iterations=3, initial_envs=1,
                           initial_steps=1000, **WARM_BC_QUICK, n_eval_episodes=1),
             # paper: a cap of 10 x T = 20 episodes a round (all 20 computed side by side)
             "paper": dict(**episodes_in_turn(2000, 1000, cap_factor=10), n_iterations=10, initial_envs=1,
