@@ -2,7 +2,7 @@
 
     python -m experiments.benchmark [--envs racecar,maze,halfcheetah]
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
-        [--seeds 8] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
+        [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane]
