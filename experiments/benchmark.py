@@ -629,15 +629,12 @@ def check_first_fit(args) -> None:
     (``session.shares_first_fit``): refused before anything is written or compiled."""
     if args.first_fit != "shared":
         return
-    import jax
-    import jax.numpy as jnp
     from experiments.runner import presets
-    from rnd_dagger_jax import HyperParams
     from rnd_dagger_jax.session import SHARED_FIT_FIELDS, shares_first_fit
     for e in args.envs:
         for group in presets.method_groups([m for m in args.methods if m != "expert"], args.programs):
-            dynamic, _, lanes = program_lanes(e, group, args)
-            hp = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, **dynamic[m]) for m in lanes])
+            _, _, lanes = program_lanes(e, group, args)
+            _, hp, _ = presets.method_batch(e, lanes, args.preset, args.overrides, args.choices)
             if not shares_first_fit(hp):
                 raise BadInput(f"--first-fit shared: the lanes {', '.join(lanes)} of {e} do not fit alike "
                                f"(their {', '.join(SHARED_FIT_FIELDS)} differ); allowed here: auto, per-lane")
