@@ -5,7 +5,7 @@
         [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
-        [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane]
+        [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
@@ -27,6 +27,11 @@ method reads (``map``, the CPU default: ``over_methods``, ``SessionConfig.method
 ``--first-fit`` computes each seed's D0 and first fit once for all the lanes of a program
 (``shared``; ``auto``, the default, does where the lanes fit alike: ``Session.init_lanes``)
 or once per lane (``per-lane``); both give the same sessions (to float32 rounding).
+``--bc-session`` computes BC's session from the initial state of a lane that fits its first
+policy as BC does (``derived``: ``session.bc_row``, one more compiled program of K
+evaluations) or as a lane of the program (``lane``: nothing more to compile; with
+``--method-axis map`` the lane skips the refits BC discards); ``auto`` (the default) is
+``lane`` with ``--method-axis map``, ``derived`` with ``vmap``. Both give the same session.
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
 
@@ -91,6 +96,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--first-fit", default="auto",
                    help="each seed's D0 and first fit: shared by a program's lanes (shared; "
                         "auto: where their bc_lr, rnd_lr and hindsight_prob agree) or per-lane")
+    p.add_argument("--bc-session", default="auto",
+                   help="BC's session: derived from another lane's initial state (derived: one more "
+                        "compiled program), a lane of the program (lane), or auto (lane with "
+                        "--method-axis map, else derived)")
     p.add_argument("--wave-width", default="auto",
                    help="episodes computed side by side where a preset runs an env's episodes in "
                         "turn (SessionConfig.wave_width; changes no result): auto (the preset's: "
@@ -139,6 +148,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
     if args.first_fit not in FIRST_FITS:
         raise BadInput(f"--first-fit {args.first_fit!r}: allowed: {', '.join(FIRST_FITS)}")
+    if args.bc_session not in BC_SESSIONS:
+        raise BadInput(f"--bc-session {args.bc_session!r}: allowed: {', '.join(BC_SESSIONS)}")
     if args.preset is None or args.programs == "auto" or args.method_axis == "auto":
         if gpu_present is None:
             import jax
@@ -151,6 +162,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             # lane would train Ensemble-DAgger's N policies (with lanes mapped, each trains
             # only what its method reads: SessionConfig.method_branches)
             args.programs = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
+    if args.bc_session == "auto":
+        # mapped lanes: a BC lane costs K evaluations (it skips the refits), less than the
+        # derived row's program costs to compile on a CPU (BENCHMARKS.md)
+        args.bc_session = "lane" if args.method_axis == "map" else "derived"
     if args.preset not in presets.PRESETS:
         raise BadInput(f"--preset {args.preset!r}: allowed: quick, paper")
     if args.seeds is None:
@@ -221,7 +236,7 @@ def run_descriptor(args) -> dict:
             "jax_version": jax.__version__, "picture_iteration": args.picture_iteration,
             "programs": args.programs, "method_axis": args.method_axis, "first_fit": args.first_fit,
             "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied,
-            "wave_width": args.wave_width}
+            "wave_width": args.wave_width, "bc_session": args.bc_session}
 
 
 def check_out(args, run: dict) -> None:
@@ -295,6 +310,7 @@ DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
 METHOD_AXES = ("map", "vmap")
 FIRST_FITS = ("auto", "shared", "per-lane")
+BC_SESSIONS = ("auto", "derived", "lane")
 DEFAULTS = ("grid", "table4")
 
 
@@ -501,6 +517,7 @@ class Program:
                 "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
                 "first_fit": "shared by the lanes" if self.shared_fit else "per lane",
+                "bc_session": self.args.bc_session,
                 "compiler_options": compiler_options(self.args.compiler_options),
                 "warnings": self.warnings.get(method, []), "iterations": iterations}
 
@@ -617,10 +634,10 @@ def program_lanes(env_name: str, methods, args):
     """A program's ``(each method's HyperParams kwargs, the method BC's session is derived
     from or None, the methods that run as lanes)``. BC trains only on D0: its session is
     derived from the initial state of a lane that fits its first policy the same way
-    (``session.bc_row``), so it needs no lane of its own."""
+    (``session.bc_row``), so it needs no lane of its own, unless ``--bc-session lane``."""
     from experiments.runner import presets
     _, dynamic = presets.env_settings(env_name, methods, args.preset, args.overrides, args.choices)
-    bc_from = bc_source(methods, dynamic)
+    bc_from = bc_source(methods, dynamic) if args.bc_session == "derived" else None
     return dynamic, bc_from, [m for m in methods if not (m == "bc" and bc_from)]
 
 

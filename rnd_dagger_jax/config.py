@@ -80,7 +80,8 @@ class SessionConfig:
     # Under ANY: each lane computes only what its own method reads, under ``lax.cond`` on
     # HyperParams.method: the RND predictor's fit and measure for RND-DAgger's lanes, all N
     # policies for Ensemble-DAgger's; the other lanes train and run member 0 alone (their
-    # other members stay at their init, so their doubt is 0). A real branch where lanes run
+    # other members stay at their init, so their doubt is 0), and a lane whose method does
+    # not collect (BC) skips the round's refit it would discard. A real branch where lanes run
     # one after another (``lax.map``: the benchmark's ``--method-axis map``, its CPU
     # default); under ``vmap`` both branches would run, so it stays off there.
     method_branches: bool = False

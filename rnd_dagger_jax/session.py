@@ -371,9 +371,15 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             carry, buf, counters, r = ro.collect_round(
                 method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
             s = s.replace(buffer=buf, counters=counters)
-            learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
-            # under ANY, BC's lanes keep the policy of iteration 0, as BC does
-            s = select_tree(collects, learned, s)
+            # under ANY, BC's lanes keep the policy of iteration 0, as BC does (with
+            # method_branches they skip the refit: bc and rnd loss 0, as a BC session's)
+            if cfg.method_branches:
+                zero = jnp.zeros((), jnp.float32)
+                s, bc_loss, rnd_loss = jax.lax.cond(collects, lambda s: learn(hp, s, k_learn),
+                                                    lambda s: (s, zero, zero), s)
+            else:
+                learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
+                s = select_tree(collects, learned, s)
             # the next round starts from fresh resets; episode ids keep growing
             s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
         s = s.replace(iteration=s.iteration + 1)

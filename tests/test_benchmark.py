@@ -57,15 +57,17 @@ def test_metrics_schema_and_invariants(finished, method):
         assert m["seed_numbers"] == [0, 1] and m["config"]["seed_numbers"] == [0, 1]
 
 
-def test_bc_is_derived_from_the_initial_state_of_a_lane(finished):
-    """BC needs no lane: its session is RND-DAgger's iteration-0 policy evaluated each round."""
+def test_bc_runs_as_a_lane_on_the_cpu(finished):
+    """On a CPU (methods mapped) BC is a lane of the program (``--bc-session auto`` = lane):
+    it shares RND-DAgger's D0 and first fit, skips the refits, and no derived row is compiled."""
     bc, rnd = load(finished, "bc"), load(finished, "rnd_dagger")
-    assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
-    assert "derived_from_initial_state_of" not in rnd["config"]
+    assert bc["bc_session"] == rnd["bc_session"] == "lane"
+    assert "derived_from_initial_state_of" not in bc["config"]
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
     assert bc["iterations"][0]["dataset_size"] == rnd["iterations"][0]["dataset_size"]
     assert all(it["dataset_size"] == bc["iterations"][0]["dataset_size"] for it in bc["iterations"])
-    assert [p.name for p in (finished / "pointreach").glob("checkpoint_*")] == ["checkpoint_rnd_dagger"]
+    assert [p.name for p in (finished / "pointreach").glob("checkpoint_*")] == ["checkpoint_bc+rnd_dagger"]
+    assert sorted(rnd["compile_parts_s"]) == ["init", "iterate", "trace"]
 
 
 def test_table_and_plots(finished):
@@ -181,6 +183,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
     (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),
+    (["--bc-session", "row"], "--bc-session 'row': allowed: auto, derived, lane"),
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
     (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
      "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
@@ -218,7 +221,7 @@ def test_out_holding_another_run_is_refused(finished, capsys):
 def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_programs(tmp_path):
     """``--programs per-env`` (the accelerator default) puts Ensemble-DAgger in the program
     of the single-policy methods (N policies per lane, N = 3 on PointReach; member 0 drives the other methods): its
-    sessions are those of its own program in ``split``, and BC is still derived."""
+    sessions are those of its own program in ``split``."""
     argv = ["--envs", "pointreach", "--methods", "bc,rnd_dagger,ensemble_dagger", "--seeds", "2",
             "--preset", "tiny"]
     split, per_env = tmp_path / "split", tmp_path / "per_env"
@@ -236,12 +239,13 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
             np.testing.assert_allclose(b["thresholds"][k], a["thresholds"][k], rtol=1e-5)
     rnd, bc = load(per_env, "rnd_dagger"), load(per_env, "bc")
     assert rnd["config"]["ensemble_size"] == 3 and rnd["wall_time_shared_with"] == programs(per_env)[0]
-    assert bc["config"]["derived_from_initial_state_of"] == "rnd_dagger"
+    assert bc["bc_session"] == "lane" and "derived_from_initial_state_of" not in bc["config"]
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
     # methods one after another (the CPU default, ``--method-axis map``, where each lane fits
     # only what its method reads: SessionConfig.method_branches) or side by side in one
     # vmap (every lane fits N policies and the RND predictor): the same sessions, counts
-    # exactly, the thresholds each method reads to float32 rounding
+    # exactly, the thresholds each method reads to float32 rounding; and BC's session, a
+    # lane there (skipping the refits), is derived here (``--bc-session auto``): the same
     vmapped = tmp_path / "vmap"
     assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap"]) == 0
     mapped_cfg, vmapped_cfg = rnd["config"], load(vmapped, "rnd_dagger")["config"]
@@ -249,6 +253,7 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert mapped_cfg["method_branches"] is True and vmapped_cfg["method_branches"] is False
     # each seed's D0 and first fit computed once for the program's lanes (Session.init_lanes)
     assert rnd["first_fit"] == load(vmapped, "rnd_dagger")["first_fit"] == "shared by the lanes"
+    assert load(vmapped, "bc")["config"]["derived_from_initial_state_of"] == "rnd_dagger"
     reads = {"bc": (), "rnd_dagger": ("lam",), "ensemble_dagger": ("chi", "tau")}
     for method, keys in reads.items():
         for a, b in zip(load(per_env, method)["iterations"], load(vmapped, method)["iterations"]):
@@ -259,10 +264,10 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     # rounding), where the vmapped lanes' N trained members disagree
     chi = lambda out: np.array([it["thresholds"]["chi"] for it in load(out, "rnd_dagger")["iterations"]])
     assert (chi(per_env) < 1e-12).all() and (chi(vmapped) > 1e-4).all()
-    parts = rnd["compile_parts_s"]
+    parts = load(vmapped, "rnd_dagger")["compile_parts_s"]
     assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
     assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
-    assert sum(v["lower"] + v["compile"] for v in parts.values()) <= rnd["compile_time_s"]
+    assert sum(v["lower"] + v["compile"] for v in parts.values()) <= load(vmapped, "rnd_dagger")["compile_time_s"]
 
 
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
@@ -458,7 +463,7 @@ def test_module_hashes_are_the_same_in_threads(capsys):
     import jax.stages
     from experiments.tools import module_hashes
     argv = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger,lazy_dagger", "--seeds", "2",
-            "--preset", "tiny"]
+            "--preset", "tiny", "--bc-session", "derived"]
     outputs = []
     for workers in ("1", "2"):
         assert module_hashes.main(argv + ["--workers", workers]) == 0

@@ -241,6 +241,32 @@ def test_bc_row_from_another_methods_initial_state_equals_running_bc():
     assert perf.shape == (3, 4) and len(np.unique(perf)) > 1  # fresh episodes each round
 
 
+def test_a_bc_lane_with_method_branches_skips_the_refits_and_runs_bc_session():
+    """Under ANY with ``method_branches`` (lanes mapped), BC's lane skips each round's refit
+    (bc and rnd loss 0, as a BC session reports) and is BC's session: its policy stays the
+    first fit and its metrics are the vmapped lanes' (which fit and discard)."""
+    hp_bc = HyperParams.create(method="bc", min_expert_time=2)
+    hp_rnd = HyperParams.create(method="rnd_dagger", min_expert_time=2)
+    grid = jax.tree.map(lambda *x: jnp.stack(x), hp_bc, hp_rnd)
+    keys = seed_keys(0, 2)
+    out = {}
+    for branches in (True, False):
+        session = make_session(ENV, EXPERT, config("any", ensemble_size=1, method_branches=branches), grid)
+        seeds = jax.vmap(session.run, in_axes=(None, 0))
+        if branches:
+            out[branches] = jax.jit(lambda g, k: jax.lax.map(lambda h: seeds(h, k), g))(grid, keys)
+        else:
+            out[branches] = jax.jit(jax.vmap(seeds, in_axes=(0, None)))(grid, keys)
+    (s_map, m_map), (s_vmap, m_vmap) = out[True], out[False]
+    bc = lambda tree: jax.tree.map(lambda x: x[0], tree)
+    assert (np.asarray(bc(m_map).bc_loss)[:, 1:] == 0).all() and (np.asarray(bc(m_map).rnd_loss) == 0).all()
+    assert (np.asarray(bc(m_vmap).bc_loss)[:, 1:] > 0).all()  # the vmapped lane fits, then discards
+    for name in ("dataset_size", "task_performance", "env_steps", "episodes", "context_switches"):
+        np.testing.assert_array_equal(getattr(bc(m_map), name), getattr(bc(m_vmap), name), err_msg=name)
+    for a, b in zip(jax.tree.leaves(bc(s_map).policy.params), jax.tree.leaves(bc(s_vmap).policy.params)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
 def test_no_host_round_trip_inside_an_iteration():
     session = make_session(ENV, EXPERT, config("rnd_dagger", n_iterations=2), HP)
     init = jax.jit(jax.vmap(session.init, in_axes=(None, 0)))
