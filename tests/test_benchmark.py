@@ -203,7 +203,7 @@ def test_first_fit_shared_where_lanes_differ_is_refused_before_the_run(monkeypat
                            "--first-fit", "shared", "--out", str(out)])
     assert code == 2 and not out.exists()
     assert capsys.readouterr().err.strip() == (
-        "error: --first-fit shared: the lanes dagger, rnd_dagger of pointreach do not fit alike (their bc_lr, "
+        "error: --first-fit shared: the lanes bc, dagger, rnd_dagger of pointreach do not fit alike (their bc_lr, "
         "rnd_lr, hindsight_prob differ); allowed here: auto, per-lane")
 
 
