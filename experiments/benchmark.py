@@ -266,10 +266,11 @@ def to_lists(m) -> dict:
 
 
 def versions() -> dict:
-    """Python and the installed versions of the packages a result depends on."""
+    """Python and the installed versions of the packages a result depends on, and the
+    ``XLA_FLAGS`` it ran under (None if unset): they change XLA's compile options."""
     import platform
     from importlib import metadata
-    out = {"python": platform.python_version()}
+    out = {"python": platform.python_version(), "XLA_FLAGS": os.environ.get("XLA_FLAGS")}
     for name in ("jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "brax", "mujoco", "mujoco-mjx"):
         try:
             out[name] = metadata.version(name)
@@ -324,8 +325,16 @@ DEFAULTS = ("grid", "table4")
 TRACE_LOCK = threading.Lock()
 
 
+def xla_flag_names() -> set:
+    """The XLA options that the ``XLA_FLAGS`` environment variable sets (``--name=value``)."""
+    return {f[2:].split("=", 1)[0] for f in os.environ.get("XLA_FLAGS", "").split() if f.startswith("--")}
+
+
 def compiler_options(choice: str = "default") -> Optional[dict]:
-    """The options for this process's backend (None: XLA's defaults)."""
+    """The options for this process's backend (None: XLA's defaults). An option that
+    ``XLA_FLAGS`` sets is left to it: options given to a compile override XLA_FLAGS, and a
+    user's (or the tests') explicit setting wins over our defaults (``versions`` records
+    XLA_FLAGS beside every result)."""
     import jax
     if choice == "none":
         return None
@@ -333,7 +342,35 @@ def compiler_options(choice: str = "default") -> Optional[dict]:
     options = dict(COMPILER_OPTIONS.get(backend, {}))
     if choice == "deterministic":
         options.update(DETERMINISTIC_OPTIONS.get(backend, {}))
+    options = {k: v for k, v in options.items() if k not in xla_flag_names()}
     return options or None
+
+
+class Stages:
+    """A program's compile in stages that its run can start on before the rest is compiled:
+    one future per stage, set (or failed) by ``compile`` in order. The run waits on a stage
+    only where it needs it (``wait``, which returns the seconds waited), so a program's
+    ``init`` runs while its ``iterate`` compiles, and on a CPU, where programs compile one at
+    a time, the next program's compile overlaps this one's run."""
+
+    def __init__(self, *names: str):
+        self.futures = {n: concurrent.futures.Future() for n in names}
+
+    def done(self, name: str) -> None:
+        self.futures[name].set_result(time.perf_counter())
+
+    def fail(self, error: BaseException) -> None:
+        for f in self.futures.values():
+            if not f.done():
+                f.set_exception(error)
+
+    def ready(self, name: str) -> bool:
+        return self.futures[name].done()
+
+    def wait(self, name: str) -> float:
+        t0 = time.perf_counter()
+        self.futures[name].result()
+        return time.perf_counter() - t0
 
 
 class ExpertRow:
@@ -359,16 +396,22 @@ class ExpertRow:
         # iteration i's episodes: the seed's key folded with i
         self.keys = jax_fold_iterations(keys, self.cfg.n_iterations + 1)  # [K+1, seeds]
         self.compile_s = None
+        self.stages = Stages("init")
 
     def compile(self) -> "ExpertRow":
         import jax
         t0 = time.perf_counter()
-        evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
-        with TRACE_LOCK:
-            traced = evaluate.trace(self.keys)
-        self.evaluate = traced.lower().compile(compiler_options(self.args.compiler_options))
+        try:
+            evaluate = jax.jit(jax.vmap(jax.vmap(self.session.evaluate_expert)))
+            with TRACE_LOCK:
+                traced = evaluate.trace(self.keys)
+            self.evaluate = traced.lower().compile(compiler_options(self.args.compiler_options))
+        except BaseException as e:
+            self.stages.fail(e)
+            raise
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
+        self.stages.done("init")
         return self
 
     def run(self, bar_factory) -> dict:
@@ -377,6 +420,7 @@ class ExpertRow:
         if self.done:
             return {"expert": json.loads(self.final.read_text())}
         args, cfg = self.args, self.cfg
+        self.stages.wait("init")
         t0 = time.perf_counter()
         bar = bar_factory(f"{self.env_name}/expert", cfg.n_iterations + 1)
         perf = np.asarray(self.evaluate(self.keys))  # [K+1, seeds]
@@ -456,29 +500,41 @@ class Program:
         self.hp_in = self.seeds.place_hp(self.hp)
         self.keys_in = self.seeds.place_keys(seed_keys(0, args.seeds, first=args.seed))
         self.compile_s = None
+        self.stages = Stages("init", "iterate", "trace")
 
     def compile(self) -> "Program":
         """Lower and compile init and step ahead of time, so that compilation is timed on
-        its own (the persistent cache makes a repeated run's compile a cache read).
-        ``compile_parts_s`` records each executable's tracing + lowering and compiling."""
+        its own (the persistent cache makes a repeated run's compile a cache read), in the
+        stages a run needs them (``Stages``): ``init`` (with ``bc_row``, which runs right
+        after it), ``iterate``, then the picture round's ``trace``, which the run replays
+        once it is ready. ``compile_parts_s`` records each executable's tracing + lowering
+        and compiling."""
         import jax
         t0 = time.perf_counter()
         self.compile_parts_s = {}
-        batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit)
-        init, step = self.seeds.compile(batched_init, batched_step)
-        with TRACE_LOCK:
-            self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
-        self.init = self._timed("init", lambda: init.trace(self.hp_in, self.keys_in))
-        self.step = self._timed("iterate", lambda: step.trace(self.hp_in, self.state_shape))
-        self.trace = self.compile_trace()
-        if self.bc_from:
-            bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
-            lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
-            # on several devices the lane's seeds stay sharded: compiled at the first call
-            self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.trace(
-                self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)))
+        try:
+            batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit)
+            init, step = self.seeds.compile(batched_init, batched_step)
+            with TRACE_LOCK:
+                self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
+            self.init = self._timed("init", lambda: init.trace(self.hp_in, self.keys_in))
+            if self.bc_from:
+                bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
+                lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
+                # on several devices the lane's seeds stay sharded: compiled at the first call
+                self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.trace(
+                    self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)))
+            self.init_compile_s = time.perf_counter() - t0
+            self.stages.done("init")
+            self.step = self._timed("iterate", lambda: step.trace(self.hp_in, self.state_shape))
+            self.stages.done("iterate")
+            self.trace = self.compile_trace()
+        except BaseException as e:
+            self.stages.fail(e)
+            raise
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
+        self.stages.done("trace")
         return self
 
     def _timed(self, name: str, trace):
@@ -507,14 +563,16 @@ class Program:
         trace = jax.jit(self.session.trace, static_argnums=2)
         return self._timed("trace", lambda: trace.trace(hp_j, s_j0, trace_chunks(self.cfg)))
 
-    def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s) -> dict:
+    def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s, compile_wait_s: float,
+               compile_s: Optional[float] = None) -> dict:
         import jax
         return {"env": self.env_name, "method": method, "preset": self.args.preset, "seeds": self.args.seeds,
                 "seed_numbers": seed_numbers(self.args),
                 "config": self.configs[method], "jax_version": jax.__version__, "versions": versions(),
-                "device": device_name(), "wall_time_s": wall, "compile_time_s": self.compile_s,
+                "device": device_name(), "wall_time_s": wall,
+                "compile_time_s": self.compile_s if compile_s is None else compile_s,
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
-                "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
+                "compile_wait_s": compile_wait_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
                 "first_fit": "shared by the lanes" if self.shared_fit else "per lane",
                 "bc_session": self.args.bc_session,
@@ -539,9 +597,10 @@ class Program:
         self.finals[method].write_text(json.dumps(res, indent=1))
         return res
 
-    def write_bc(self, state, m, t0: float) -> None:
+    def write_bc(self, state, m, t0: float, waited: float) -> None:
         """BC's session from the source lane's initial state, written before the first
-        checkpoint (so a resumed run, which has no initial state left, finds it done)."""
+        checkpoint (so a resumed run, which has no initial state left, finds it done). Its
+        compile time is the ``init`` stage's (with ``bc_row``), all it needed."""
         import jax
         import numpy as np
         j = self.lanes.index(self.bc_from)
@@ -549,23 +608,43 @@ class Program:
         rows = self.bc_row(self.hp_bc, lane(state), lane(m))  # [seeds, K+1]
         rows = jax.tree.map(lambda x: np.asarray(x[0]), self.seeds.unpad(jax.tree.map(lambda x: x[None], rows)))
         iterations = [to_lists(jax.tree.map(lambda x: x[:, i], rows)) for i in range(self.cfg.n_iterations + 1)]
-        run_s = time.perf_counter() - t0
-        self.write("bc", self.result("bc", iterations, self.compile_s + run_s, run_s, None))
+        run_s = time.perf_counter() - t0 - waited
+        self.write("bc", self.result("bc", iterations, self.init_compile_s + run_s, run_s, None, waited,
+                                     compile_s=self.init_compile_s))
 
     def run(self, bar_factory) -> dict:
+        """Init, then the K rounds, checkpointed after each. Each compile stage is waited for
+        where it is first needed (``Stages``); the seconds waited are ``compile_wait_s`` and
+        are not part of ``run_time_s``. The picture round's trace input (seed 0 of each
+        pictured lane) is kept when its round comes and replayed as soon as the trace is
+        compiled (at the latest after the last round)."""
         if self.done:
             return {m: json.loads(f.read_text()) for m, f in self.finals.items()}
         args, lanes, seeds, ckpt, cfg = self.args, self.lanes, self.seeds, self.ckpt, self.cfg
         t0 = time.perf_counter()
+        waited = 0.0
         bar = bar_factory(f"{self.env_name} [{','.join(self.methods)}]", cfg.n_iterations + 1)
         restored = None
         if ckpt.latest() is not None:
+            waited += self.stages.wait("init")  # the state's shape
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
+        pictures = None  # the trace's inputs, until the trace is compiled
+
+        def replay(block: bool) -> float:
+            nonlocal pictures
+            if pictures is None or not (block or self.stages.ready("trace")):
+                return 0.0
+            w = self.stages.wait("trace")
+            if self.trace is not None:
+                save_traces(self.trace, pictures)
+            pictures = None
+            return w
         try:  # each save is written while the next iteration runs; an interrupt lets it finish
             if restored is None:
+                waited += self.stages.wait("init")
                 state, m = self.init(self.hp_in, self.keys_in)
                 if self.bc_from:
-                    self.write_bc(state, m, t0)
+                    self.write_bc(state, m, t0, waited)
                 iterations = [to_lists_per_method(seeds.unpad(m), lanes)]
                 self.report_round(0, seeds.unpad(m))
                 start = 0
@@ -574,20 +653,24 @@ class Program:
                 start, state, iterations = restored
                 state = seeds.place_state(state)
             bar.update(start + 1)
+            waited += self.stages.wait("iterate")
             for i in range(start, cfg.n_iterations):
                 if i + 1 == args.picture_iteration:
-                    save_traces(self.trace, self.hp, state, lanes, self.folder, cfg)
+                    pictures = trace_inputs(self.hp, state, lanes, self.folder)
                 state, m = self.step(self.hp_in, state)
                 iterations.append(to_lists_per_method(seeds.unpad(m), lanes))
                 self.report_round(i + 1, seeds.unpad(m))
                 ckpt.save(i + 1, seeds.unpad(state), iterations)
+                waited += replay(block=False)
                 bar.update(1)
+            waited += replay(block=True)
+            waited += self.stages.wait("trace")
         finally:
             ckpt.wait()
         bar.close()
-        run_s = time.perf_counter() - t0
+        run_s = time.perf_counter() - t0 - waited
         out = {m: self.write(m, self.result(m, [it[m] for it in iterations], run_s + self.compile_s,
-                                            run_s, ckpt.blocked_s)) for m in lanes}
+                                            run_s, ckpt.blocked_s, waited)) for m in lanes}
         if self.bc_from:
             out["bc"] = json.loads(self.finals["bc"].read_text())
         return {m: out[m] for m in self.methods}
@@ -730,20 +813,30 @@ def trace_chunks(cfg) -> int:
     return max(1, (2 * cfg.eval_steps) // cfg.chunk_steps)
 
 
-def save_traces(trace, hp, state, methods, folder: pathlib.Path, cfg, n_envs: int = 4) -> None:
-    """Frames of seed 0's next collection round for the methods that have maps (the same
-    frames that round will see, as ``trace`` replays the collection's keys). ``trace`` is
-    ``Program.compile_trace``'s executable of ``session.trace``."""
+def trace_inputs(hp, state, methods, folder: pathlib.Path) -> list:
+    """``(path, hp, state)`` of seed 0 of each lane whose map is due (a picture method whose
+    ``trace.npz`` is not written yet), sliced out of the batched ``hp`` / ``state``
+    ``[methods, seeds, ...]`` onto seed 0's device, so that they outlive the donated state."""
     import jax
-    import numpy as np
 
     device = jax.devices()[0]  # seed 0's shard: the executable's device
+    out = []
     for j, method in enumerate(methods):
         path = folder / method / "trace.npz"
         if method not in PICTURE_METHODS or path.exists():
             continue
-        hp_j = jax.device_put(jax.tree.map(lambda x: x[j], hp), device)
-        s_j0 = jax.device_put(jax.tree.map(lambda x: x[j, 0], state), device)
+        out.append((path, jax.device_put(jax.tree.map(lambda x: x[j], hp), device),
+                    jax.device_put(jax.tree.map(lambda x: x[j, 0], state), device)))
+    return out
+
+
+def save_traces(trace, inputs: list, n_envs: int = 4) -> None:
+    """Frames of seed 0's next collection round for the methods that have maps (the same
+    frames that round will see, as ``trace`` replays the collection's keys), from
+    ``trace_inputs``. ``trace`` is ``Program.compile_trace``'s executable of ``session.trace``."""
+    import numpy as np
+
+    for path, hp_j, s_j0 in inputs:
         frames = trace(hp_j, s_j0)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, pos=np.asarray(frames.pos)[:, :n_envs],
@@ -782,8 +875,9 @@ def main(argv=None) -> int:
     learners = [m for m in args.methods if m != "expert"]
     try:
         # Every program is built first (the expert rows are programs too), then all compile
-        # at once in threads (XLA compiles outside the GIL); each runs as soon as it is
-        # compiled, one at a time, the earliest submitted first among those ready.
+        # at once in threads (XLA compiles outside the GIL); each runs as soon as its init
+        # is compiled, one at a time, the earliest submitted first among those ready, and
+        # waits for the rest of its compile where it needs it (Stages).
         programs = []
         for e in args.envs:
             if "expert" in args.methods:
@@ -796,15 +890,17 @@ def main(argv=None) -> int:
         workers = args.compile_workers or max(1, default_workers)
         t_compile = time.perf_counter()
         with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-            compiled = {pool.submit(p.compile): p for p in todo}
+            for p in todo:
+                pool.submit(p.compile)  # its failure reaches the run through p.stages
             for p in (p for p in programs if p.done):
                 results.update({(p.env_name, m): r for m, r in p.run(bar_factory).items()})
-            pending = set(compiled)
+            # each program runs once its init is compiled (the rest compiles meanwhile: Stages)
+            pending = list(todo)
             while pending:
-                ready, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
-                fut = min(ready, key=lambda f: todo.index(compiled[f]))
-                pending.remove(fut)
-                p = fut.result()
+                firsts = {p.stages.futures["init"]: p for p in pending}
+                ready, _ = concurrent.futures.wait(firsts, return_when=concurrent.futures.FIRST_COMPLETED)
+                p = min((firsts[f] for f in ready), key=todo.index)
+                pending.remove(p)
                 results.update({(p.env_name, m): r for m, r in p.run(bar_factory).items()})
     except (checkpoint.CheckpointError, BadInput) as e:
         print(f"error: {e}", file=sys.stderr)

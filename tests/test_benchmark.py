@@ -1,6 +1,7 @@
 """The benchmark CLI: output schema and invariants, resume after a kill, bad input."""
 
 import json
+import threading
 
 import numpy as np
 
@@ -17,10 +18,34 @@ def run(out, *extra):
     return benchmark.main(ARGS + ["--out", str(out), *extra])
 
 
+STAGES = []  # what ``finished``'s run did, in order: a program's init run, its iterate compiled
+
+
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
+    """The tiny benchmark, run with each program's iterate compile held until the program's
+    init has run: it finishes only if a run starts on its init stage (``benchmark.Stages``)."""
     out = tmp_path_factory.mktemp("bench") / "full"
-    assert run(out) == 0
+    timed = benchmark.Program._timed
+
+    def staged(self, name, trace):
+        exe = timed(self, name, trace)
+        if name == "init":
+            self.init_ran = threading.Event()
+
+            def init(*a):
+                STAGES.append((self.env_name, "init ran"))
+                self.init_ran.set()
+                return exe(*a)
+            return init
+        if name == "iterate":
+            if not self.init_ran.wait(120):
+                raise AssertionError("the run did not start before its iterate was compiled")
+            STAGES.append((self.env_name, "iterate compiled"))
+        return exe
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(benchmark.Program, "_timed", staged)
+        assert run(out) == 0
     return out
 
 
@@ -70,6 +95,28 @@ def test_bc_runs_as_a_lane_on_the_cpu(finished):
     assert sorted(rnd["compile_parts_s"]) == ["init", "iterate", "trace"]
 
 
+def test_a_program_runs_its_init_while_its_iterate_compiles(finished):
+    assert STAGES == [("pointreach", "init ran"), ("pointreach", "iterate compiled")]
+    m = load(finished, "rnd_dagger")
+    assert m["compile_wait_s"] >= 0.0  # waits for its own compile stages, not in run_time_s
+    assert m["wall_time_s"] == pytest.approx(m["compile_time_s"] + m["run_time_s"])
+
+
+def test_a_failed_compile_stage_fails_the_run(tmp_path, monkeypatch):
+    """The run waits for a stage that never compiles: the compile's error ends it (no hang)."""
+    timed = benchmark.Program._timed
+
+    def failing(self, name, trace):
+        if name == "iterate":
+            raise RuntimeError("iterate: out of memory")
+        return timed(self, name, trace)
+    monkeypatch.setattr(benchmark.Program, "_timed", failing)
+    with pytest.raises(RuntimeError, match="^iterate: out of memory$"):
+        benchmark.main(["--envs", "pointreach", "--methods", "rnd_dagger", "--seeds", "1", "--preset", "tiny",
+                        "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "run" / "pointreach" / "rnd_dagger" / "metrics.json").exists()
+
+
 def test_table_and_plots(finished):
     table = (finished / "table.md").read_text()
     assert "| RND-DAgger |" in table and "## The paper's numbers" in table
@@ -99,8 +146,10 @@ def test_summary_records_times_and_versions(finished):
     assert 0.0 < m["checkpoint_wait_s"] < m["run_time_s"]
     assert s["programs"][1]["checkpoint_wait_s"] == m["checkpoint_wait_s"]
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
-    assert s["compiler_options"] == m["compiler_options"] == expert["compiler_options"] \
-        == {"xla_backend_optimization_level": 1}  # benchmark.COMPILER_OPTIONS["cpu"]
+    # benchmark.COMPILER_OPTIONS["cpu"] is -O1, but the tests' XLA_FLAGS (conftest) set -O0,
+    # and an option XLA_FLAGS sets is left to it
+    assert s["versions"]["XLA_FLAGS"] == "--xla_backend_optimization_level=0"
+    assert s["compiler_options"] is m["compiler_options"] is expert["compiler_options"] is None
     # the CPU defaults: one program per env, its methods mapped one after another
     assert s["programs_grouping"] == "per-env" and m["method_axis"] == "map"
     assert m["config"]["method_branches"] is True
@@ -440,11 +489,18 @@ def test_checkpoint_stores_new_rows_only_and_restores_bit_for_bit(tmp_path):
 
 def test_compiler_options_per_backend_and_choice(monkeypatch):
     """``--compiler-options``: the backend's options, those plus XLA's deterministic ops on
-    a GPU (the CPU is deterministic already: the same), or XLA's own (None)."""
+    a GPU (the CPU is deterministic already: the same), or XLA's own (None); an option that
+    XLA_FLAGS sets is left to it."""
     import jax
     cpu = {"xla_backend_optimization_level": 1}
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     assert benchmark.compiler_options("default") == benchmark.compiler_options("deterministic") == cpu
     assert benchmark.compiler_options("none") is None
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/x  --xla_backend_optimization_level=3")
+    assert benchmark.xla_flag_names() == {"xla_dump_to", "xla_backend_optimization_level"}
+    assert benchmark.compiler_options("default") is None
+    monkeypatch.delenv("XLA_FLAGS")
+    assert benchmark.compiler_options("default") == cpu
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     gpu = {"xla_gpu_autotune_level": 0, "xla_gpu_enable_triton_gemm": False,
            "xla_gpu_experimental_enable_fusion_autotuner": False}
