@@ -2,8 +2,11 @@ import os
 import tempfile
 
 # Tests are dominated by XLA compile time on a 2-core CPU: the lowest backend optimisation
-# level compiles 3-4x faster and runs these small programs about 2x slower.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# level compiles 3-4x faster and runs these small programs about 2x slower, and XLA:CPU's
+# older elemental emitters compile faster than its fusion emitters (a session test: 14 s
+# against 21 s; BENCHMARKS.md, "The test suite").
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+os.environ.setdefault("XLA_FLAGS", TEST_XLA_FLAGS)
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # One persistent compilation cache for the whole run, empty at its start (so a run is as
 # cold as CI's), shared by the xdist workers (they inherit the environment set here) and by

@@ -148,7 +148,7 @@ def test_summary_records_times_and_versions(finished):
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
     # benchmark.COMPILER_OPTIONS["cpu"] is -O1, but the tests' XLA_FLAGS (conftest) set -O0,
     # and an option XLA_FLAGS sets is left to it
-    assert s["versions"]["XLA_FLAGS"] == "--xla_backend_optimization_level=0"
+    assert "--xla_backend_optimization_level=0" in s["versions"]["XLA_FLAGS"].split()
     assert s["compiler_options"] is m["compiler_options"] is expert["compiler_options"] is None
     # the CPU defaults: one program per env, its methods mapped one after another
     assert s["programs_grouping"] == "per-env" and m["method_axis"] == "map"
@@ -368,7 +368,8 @@ def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):
 
     root = pathlib.Path(__file__).resolve().parents[1]
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(root),
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"}
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0 "
+                         "--xla_cpu_use_fusion_emitters=false"}
     out = tmp_path / "two"
     cmd = [sys.executable, "-m", "experiments.benchmark", "--envs", "pointreach", "--methods",
            "bc,rnd_dagger", "--seeds", "3", "--preset", "tiny", "--devices", "2", "--out", str(out)]

@@ -43,7 +43,8 @@ TIMEOUT = 600
 
 def _env(n_devices: int) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS", "PYTHONPATH")}
-    env.update(XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices} --xla_backend_optimization_level=0",
+    env.update(XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices} --xla_backend_optimization_level=0"
+                         " --xla_cpu_use_fusion_emitters=false",
                JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
     return env
 
