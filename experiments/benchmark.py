@@ -19,7 +19,9 @@ hyperparameters from the grid search's choices (``--choices``, written by
 readings, and Table 4's elsewhere; each result's config names every value's source
 (``not_table4``), and a run whose seeds overlap the seeds a choice was made on is refused.
 ``--defaults table4`` keeps Table 4's values. ``--devices``
-splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads.
+splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads
+(one on a CPU), each in stages (``Stages``: init, iterate, the map's trace), and each runs
+as soon as its init is compiled.
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
 ``per-env`` (default) or ``split``; ``--method-axis`` runs a program's methods side by side
 (``vmap``, the accelerator default) or one after another, each lane computing only what its
