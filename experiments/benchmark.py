@@ -509,7 +509,7 @@ class Program:
         its own (the persistent cache makes a repeated run's compile a cache read), in the
         stages a run needs them (``Stages``): ``init`` (with ``bc_row``, which runs right
         after it), ``iterate``, then the picture round's ``trace``, which the run replays
-        once it is ready. ``compile_parts_s`` records each executable's tracing + lowering
+        after that round. ``compile_parts_s`` records each executable's tracing + lowering
         and compiling."""
         import jax
         t0 = time.perf_counter()
@@ -618,8 +618,8 @@ class Program:
         """Init, then the K rounds, checkpointed after each. Each compile stage is waited for
         where it is first needed (``Stages``); the seconds waited are ``compile_wait_s`` and
         are not part of ``run_time_s``. The picture round's trace input (seed 0 of each
-        pictured lane) is kept when its round comes and replayed as soon as the trace is
-        compiled (at the latest after the last round)."""
+        pictured lane) is kept when its round comes, so that the trace compiles during that
+        round, and replayed after it, before its checkpoint."""
         if self.done:
             return {m: json.loads(f.read_text()) for m, f in self.finals.items()}
         args, lanes, seeds, ckpt, cfg = self.args, self.lanes, self.seeds, self.ckpt, self.cfg
@@ -632,9 +632,9 @@ class Program:
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
         pictures = None  # the trace's inputs, until the trace is compiled
 
-        def replay(block: bool) -> float:
+        def replay() -> float:
             nonlocal pictures
-            if pictures is None or not (block or self.stages.ready("trace")):
+            if pictures is None:
                 return 0.0
             w = self.stages.wait("trace")
             if self.trace is not None:
@@ -662,10 +662,11 @@ class Program:
                 state, m = self.step(self.hp_in, state)
                 iterations.append(to_lists_per_method(seeds.unpad(m), lanes))
                 self.report_round(i + 1, seeds.unpad(m))
+                # the maps are written before this round's checkpoint: a run resumed from it
+                # (which cannot replay the round) never lacks them
+                waited += replay()
                 ckpt.save(i + 1, seeds.unpad(state), iterations)
-                waited += replay(block=False)
                 bar.update(1)
-            waited += replay(block=True)
             waited += self.stages.wait("trace")
         finally:
             ckpt.wait()

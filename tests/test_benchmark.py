@@ -187,10 +187,14 @@ def test_resume_after_kill_equals_uninterrupted(finished, tmp_path, monkeypatch)
         run(out)
     monkeypatch.setattr(checkpoint.SessionCheckpointer, "save", real_save)
     assert not (out / "pointreach" / "rnd_dagger" / "metrics.json").exists()
+    # the picture round (1) wrote its map before its checkpoint: the resumed run cannot replay it
+    assert (out / "pointreach" / "rnd_dagger" / "trace.npz").exists()
     assert run(out, "--resume") == 0
     for method in ("bc", "rnd_dagger"):
         a, b = load(finished, method), load(out, method)
         assert a["iterations"] == b["iterations"], method  # bit for bit, thresholds included
+    maps = [np.load(o / "pointreach" / "rnd_dagger" / "trace.npz") for o in (finished, out)]
+    assert all(np.array_equal(maps[0][k], maps[1][k]) for k in ("pos", "expert", "done"))
 
 
 def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monkeypatch, capsys):
