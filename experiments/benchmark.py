@@ -366,9 +366,6 @@ class Stages:
             if not f.done():
                 f.set_exception(error)
 
-    def ready(self, name: str) -> bool:
-        return self.futures[name].done()
-
     def wait(self, name: str) -> float:
         t0 = time.perf_counter()
         self.futures[name].result()
@@ -630,7 +627,7 @@ class Program:
         if ckpt.latest() is not None:
             waited += self.stages.wait("init")  # the state's shape
             restored = ckpt.restore(seeds.unpadded_shape(self.state_shape))
-        pictures = None  # the trace's inputs, until the trace is compiled
+        pictures = None  # the picture round's trace inputs, until replayed after that round
 
         def replay() -> float:
             nonlocal pictures
