@@ -192,8 +192,25 @@ class HostGate:
         self.session, self.cfg, self.method = session, cfg, cfg.method
         self.person = bool(person) and cfg.method == "hg_dagger"
         self.hp = strong(person_hyperparams(hp) if self.person else hp)
-        self.state = self._fresh(key)
         self._build()
+        self.state = self._fresh(key)
+
+    # --- the state and its host copy ---------------------------------------------------------
+    @property
+    def state(self) -> HostState:
+        """The whole gate (a pytree of device arrays). Assigning it (an undo, ``load``) also
+        refreshes the host's copy of its flags, which the frame-by-frame calls read instead
+        of fetching them from the device each frame."""
+        return self._state
+
+    @state.setter
+    def state(self, s: HostState) -> None:
+        self._state = s
+        f = jax.device_get((s.initial_done, s.iteration, s.round.labels, s.observed, s.last_label,
+                            s.last_recorded, s.last_obs))
+        self._host = _Flags(initial_done=bool(f[0]), iteration=int(f[1]), labels=int(f[2]),
+                            observed=bool(f[3]), last_label=bool(f[4]), last_recorded=bool(f[5]),
+                            last_obs=np.asarray(f[6]))
 
     # --- construction ----------------------------------------------------------------------
     def _fresh(self, key) -> HostState:
@@ -229,13 +246,14 @@ class HostGate:
         props = gates.METHOD_PROPERTIES[method]
         a_size = cfg.action_space.size
 
-        def observe(hp, s: HostState, obs, first, a_exp, risk, initial: bool):
+        def observe(hp, s: HostState, learner: Learner, obs, first, a_exp, risk, initial: bool):
+            """One frame. ``s`` is the state without its learner and dataset (``_frame_part``):
+            a frame does not change them, and not passing them keeps the call small."""
             key, k_gate = jax.random.split(s.key)
             first = first | ~s.observed  # after end_episode / end_round (and at the start)
             gate = jax.tree.map(lambda fresh, g: jnp.where(first, fresh, g), gates.init_gate((1,)), s.gate)
             history = jnp.where(first, rnd.history_init(obs[None], cfg.history_length),
                                 rnd.history_push(s.history, obs[None], jnp.zeros((1,), bool)))
-            learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
             m = "expert" if initial else method
             beta = hp.beta0 ** s.iteration.astype(jnp.float32)
             prev_expert = gate.expert_in_control[0]
@@ -266,8 +284,14 @@ class HostGate:
             s = s.replace(key=key, gate=gate, history=history, episode=episode, t=t, observed=True,
                           last_obs=obs, last_window=rnd.history_flat(history)[0], last_label=label,
                           last_recorded=False, counters=counters, round=r)
-            out = (expert, label, a_pi[0], measures, gate.alarm[0], gate.nonfinite[0])
-            return s, out
+            field, thr = _PRIMARY.get(method, (None, None))
+            nan = jnp.float32(jnp.nan)
+            measure = nan if initial or field is None else getattr(measures, field)[0].astype(jnp.float32)
+            threshold = nan if initial or field is None else jnp.asarray(thr(learner.thresholds, hp), jnp.float32)
+            # one host transfer a frame: the decision's flags and numbers in one vector
+            packed = jnp.stack([expert.astype(jnp.float32), label.astype(jnp.float32), measure, threshold,
+                                gate.alarm[0].astype(jnp.float32), gate.nonfinite[0].astype(jnp.float32)])
+            return s, (packed, a_pi[0])
 
         def record(s: HostState, a_exp, quota):
             rnd_input = s.last_window[None] if ro.rnd_width(s.last_obs.shape[0]) > 0 \
@@ -281,7 +305,8 @@ class HostGate:
             r = r.replace(labels=r.labels + added,
                           labels_out_of_bounds=r.labels_out_of_bounds + (oob & (added > 0)).astype(jnp.int32))
             counters = s.counters.replace(rejected_nonfinite=s.counters.rejected_nonfinite + rejected)
-            return s.replace(buffer=buf, round=r, counters=counters, last_recorded=True), added, rejected
+            return (s.replace(buffer=buf, round=r, counters=counters, last_recorded=True),
+                    jnp.stack([added, rejected]).astype(jnp.int32))
 
         def end_episode(s: HostState, initial: bool):
             r = s.round.replace(episodes_finished=s.round.episodes_finished + 1)
@@ -308,12 +333,12 @@ class HostGate:
     @property
     def initial(self) -> bool:
         """True while the initial dataset D0 is collected (the expert drives every frame)."""
-        return not bool(self.state.initial_done)
+        return not self._host.initial_done
 
     @property
     def iteration(self) -> int:
         """Collection rounds closed so far (0 during D0 and after its fit)."""
-        return int(self.state.iteration)
+        return self._host.iteration
 
     @property
     def quota(self) -> int:
@@ -322,7 +347,7 @@ class HostGate:
 
     @property
     def round_labels(self) -> int:
-        return int(self.state.round.labels)
+        return self._host.labels
 
     @property
     def quota_filled(self) -> bool:
@@ -351,11 +376,11 @@ class HostGate:
                              "SessionConfig.n_iterations); save it, or start a new HostGate")
         if self.quota_filled:
             raise ValueError(f"observe: the round's quota of {self.quota} labels is filled; call end_round()")
-        if bool(self.state.last_label) and not bool(self.state.last_recorded):
+        h = self._host
+        if h.last_label and not h.last_recorded:
             raise ValueError("observe: the previous frame asked for a label (Decision.label) that was not "
                              "recorded; call record(obs, expert_action) first (a NaN action is refused and counted)")
-        d = self.state.last_obs.shape[0]
-        obs = _vector(obs, d, "observe: obs")
+        obs = _vector(obs, h.last_obs.shape[0], "observe: obs")
         initial = self.initial
         if expert_action is None:
             if self.method in _NEEDS_EXPERT and not initial:
@@ -379,15 +404,15 @@ class HostGate:
                 raise ValueError(f"observe: intervene / risk are HG-DAgger's; method is {self.method!r}"
                                  + (" and D0 is being collected (the expert drives)" if initial else ""))
             risk_v = np.float32(0.0)
-        self.state, out = self._observe(self.hp, self.state, jnp.asarray(obs), jnp.asarray(bool(first)),
-                                        jnp.asarray(a_exp), jnp.asarray(risk_v), initial=initial)
-        expert, label, a_pi, measures, alarm, nonfinite = jax.device_get(out)
-        field, thr = _PRIMARY.get(self.method, (None, None))
-        if initial or field is None:
-            measure = threshold = float("nan")
-        else:
-            measure = float(getattr(measures, field)[0])
-            threshold = float(thr(self.state.thresholds, self.hp))
+        # numpy in, not jnp.asarray: a jitted call takes host arrays without a dispatch each
+        full = self._state
+        part, (packed, a_pi) = self._observe(self.hp, _frame_part(full), _learner(full), obs,
+                                             np.asarray(bool(first)), a_exp, risk_v, initial=initial)
+        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats,
+                                   thresholds=full.thresholds, buffer=full.buffer)
+        packed, a_pi = jax.device_get((packed, a_pi))
+        expert, label, measure, threshold, alarm, nonfinite = (float(x) for x in packed)
+        h.observed, h.last_label, h.last_recorded, h.last_obs = True, bool(label), False, obs
         return Decision(bool(expert), bool(label), np.asarray(a_pi), measure, threshold, bool(alarm),
                         bool(nonfinite))
 
@@ -395,20 +420,24 @@ class HostGate:
         """Add the last observed frame with the expert's label to D. ``obs`` must be that
         frame's observation (a check against a host that lost a frame). Returns True if the
         row entered D, False if it was refused as non-finite (counted: ``rejected_nonfinite``)."""
-        s = self.state
-        if not bool(s.observed):
+        h = self._host
+        if not h.observed:
             raise ValueError("record: no frame observed (call observe(obs) first)")
-        if not bool(s.last_label):
+        if not h.last_label:
             raise ValueError("record: the last observed frame is not to be labelled (Decision.label "
                              "is False: the learner drives it)")
-        if bool(s.last_recorded):
+        if h.last_recorded:
             raise ValueError("record: the last observed frame is already recorded")
-        d = s.last_obs.shape[0]
-        obs = _vector(obs, d, "record: obs")
-        if not np.array_equal(obs, np.asarray(s.last_obs), equal_nan=True):
+        obs = _vector(obs, h.last_obs.shape[0], "record: obs")
+        if not np.array_equal(obs, h.last_obs, equal_nan=True):
             raise ValueError("record: obs is not the observation of the last observe() call")
         a = _vector(expert_action, self._a_size, "record: expert_action")
-        self.state, added, rejected = self._record(s, jnp.asarray(a), jnp.int32(self.quota))
+        full = self._state
+        part, counts = self._record(_frame_part(full, keep_buffer=True), a, np.int32(self.quota))
+        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds)
+        added, _ = (int(x) for x in jax.device_get(counts))
+        h.labels += added
+        h.last_recorded = True
         return bool(added)
 
     def end_episode(self) -> bool:
@@ -419,11 +448,15 @@ class HostGate:
         the call returns True): the frame's episode is over, so it can no longer be
         recorded, and the gate would otherwise refuse every later frame. A host that loses
         its expert mid-frame (a socket client that disconnects) closes the episode this way."""
-        s = self.state
-        if not bool(s.observed):
+        h = self._host
+        if not h.observed:
             raise ValueError("end_episode: no frame of an episode has been observed")
-        dropped = bool(s.last_label) and not bool(s.last_recorded)
-        self.state = self._end_episode(s, initial=self.initial).replace(last_label=jnp.zeros((), bool))
+        dropped = h.last_label and not h.last_recorded
+        full = self._state
+        part = self._end_episode(_frame_part(full), initial=self.initial)
+        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds,
+                                   buffer=full.buffer, last_label=jnp.zeros((), bool))
+        h.observed, h.last_label = False, False
         if dropped:
             warnings.warn("end_episode: the last frame's label was not recorded; it is dropped",
                           RuntimeWarning, stacklevel=2)
@@ -443,7 +476,7 @@ class HostGate:
             raise ValueError(f"end_round: all {self.cfg.n_iterations} rounds are closed")
         initial = self.initial
         s = self.state
-        if initial and int(s.round.labels) == 0:
+        if initial and self.round_labels == 0:
             raise ValueError("end_round: the round has no labels yet; nothing to fit")
         # a collection round may close with no label (HG-DAgger's human never took over
         # before the host's frame cap): D is refitted as it is, as the vectorised session
@@ -464,8 +497,8 @@ class HostGate:
 
     def act(self, obs) -> np.ndarray:
         """The learner's action alone (evaluation in the host's env); changes nothing."""
-        obs = _vector(obs, self.state.last_obs.shape[0], "act: obs")
-        return np.asarray(self._act(self.state, jnp.asarray(obs)))
+        obs = _vector(obs, self._host.last_obs.shape[0], "act: obs")
+        return np.asarray(self._act(self._state, obs))
 
     # --- save / load -------------------------------------------------------------------------
     def _meta(self) -> dict:
@@ -519,6 +552,31 @@ class HostGate:
 
 class _Obs(NamedTuple):
     obs: jax.Array
+
+
+@dataclasses.dataclass
+class _Flags:
+    """The host's copy of the state's scalar flags (``HostGate._host``): what the frame-by-frame
+    checks read, kept in step by each call, so that a frame fetches one vector from the device."""
+
+    initial_done: bool
+    iteration: int
+    labels: int  # the open round's
+    observed: bool
+    last_label: bool
+    last_recorded: bool
+    last_obs: np.ndarray
+
+
+def _frame_part(s: HostState, keep_buffer: bool = False) -> HostState:
+    """The state without what a frame leaves as it is: the learner, and the dataset unless
+    ``keep_buffer`` (``record`` writes it). A jitted call copies every array it returns, so
+    the frame's calls take and return only their part."""
+    return s.replace(policy=None, rnd=None, stats=None, thresholds=None, buffer=s.buffer if keep_buffer else None)
+
+
+def _learner(s: HostState) -> Learner:
+    return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
 
 
 def _is_key(x) -> bool:

@@ -267,3 +267,50 @@ def test_a_closed_round_leaves_arrays_so_observe_compiles_once_and_load_accepts_
     assert gate._observe._cache_size() == n + 1  # the collection phase's one program
     path = gate.save(tmp_path / "g.npz")
     HostGate(session, HP, jax.random.key(2)).load(path)
+
+
+def _device_flags(gate):
+    s = jax.device_get(gate.state)
+    return (bool(s.initial_done), int(s.iteration), int(s.round.labels), bool(s.observed),
+            bool(s.last_label), bool(s.last_recorded))
+
+
+def _host_flags(gate):
+    h = gate._host
+    return (h.initial_done, h.iteration, h.labels, h.observed, h.last_label, h.last_recorded)
+
+
+def test_the_hosts_copy_of_the_flags_follows_every_call_and_an_assigned_state():
+    """The frame-by-frame checks read a host copy of the state's flags (one transfer a
+    frame): after every call, and after ``state`` is assigned (play's undo), it equals the
+    device state, and the checks it drives still refuse what they refused."""
+    gate = HostGate(external_session(config("rnd_dagger", n_envs=1), obs_size=4), HP, jax.random.key(1))
+    rng = np.random.default_rng(0)
+    first, undo = True, None
+    for i in range(gate.cfg.initial_size + 30):
+        obs = rng.normal(size=4).astype(np.float32)
+        d = gate.observe(obs, first=first)
+        assert _host_flags(gate) == _device_flags(gate), i
+        np.testing.assert_array_equal(gate._host.last_obs, np.asarray(gate.state.last_obs))
+        if d.label and undo is None and not gate.initial:
+            undo = (gate.state, obs)  # a labelled frame of a collection round, before its record
+        if d.label:
+            gate.record(obs, np.zeros(2))
+            assert _host_flags(gate) == _device_flags(gate), i
+        first = i % 7 == 6
+        if first:
+            gate.end_episode()
+            assert _host_flags(gate) == _device_flags(gate), i
+        if gate.quota_filled:
+            gate.end_round()
+            assert _host_flags(gate) == _device_flags(gate), i
+            first = True
+    assert undo is not None and gate.iteration == 0 and not gate.initial
+    labels = gate.round_labels
+    gate.state = undo[0]  # back to a frame that asked for a label not yet recorded
+    assert _host_flags(gate) == _device_flags(gate) and gate.round_labels < labels
+    with pytest.raises(ValueError, match="observe: the previous frame asked for a label"):
+        gate.observe(np.zeros(4))
+    with pytest.raises(ValueError, match="record: obs is not the observation of the last observe"):
+        gate.record(np.zeros(4), np.zeros(2))
+    assert gate.record(undo[1], np.zeros(2)) and gate.round_labels == _device_flags(gate)[2]
