@@ -232,11 +232,12 @@ class HostGate:
                      person: bool = True) -> "HostGate":
         """A gate whose learner (policy, RND, statistics, thresholds, dataset) is taken from
         ``learned`` (a ``SessionState`` of one seed, say, trained in simulation): collection
-        rounds go on from there."""
+        rounds go on from there. The dataset is copied: the gate writes its own in place
+        (``record``), and ``learned`` stays whole."""
         gate = cls(session, hp, key, person)
         s = gate.state
         gate.state = s.replace(policy=learned.policy, rnd=learned.rnd, stats=learned.stats,
-                               thresholds=learned.thresholds, buffer=learned.buffer,
+                               thresholds=learned.thresholds, buffer=jax.tree.map(jnp.copy, learned.buffer),
                                initial_done=jnp.ones((), bool),
                                iteration=jnp.asarray(getattr(learned, "iteration", 0), jnp.int32))
         return gate
@@ -293,19 +294,21 @@ class HostGate:
                                 gate.alarm[0].astype(jnp.float32), gate.nonfinite[0].astype(jnp.float32)])
             return s, (packed, a_pi[0])
 
-        def record(s: HostState, a_exp, quota):
+        def record(s: HostState, buffer: buffer_lib.Buffer, a_exp, quota):
+            """``s``: the frame's part of the state; ``buffer``: the dataset, donated (written
+            in place, not copied: a copy would make each label cost the dataset's size)."""
             rnd_input = s.last_window[None] if ro.rnd_width(s.last_obs.shape[0]) > 0 \
                 else jnp.zeros((1, 0), jnp.float32)
             limit = quota - s.round.labels
             buf, added, rejected = buffer_lib.add(
-                s.buffer, s.last_obs[None], a_exp[None], rnd_input, jnp.ones((1,), bool), limit,
+                buffer, s.last_obs[None], a_exp[None], rnd_input, jnp.ones((1,), bool), limit,
                 s.episode[None], s.t[None])
             oob = ~spaces.in_bounds(cfg.action_space, a_exp[None])[0]
             r = s.round
             r = r.replace(labels=r.labels + added,
                           labels_out_of_bounds=r.labels_out_of_bounds + (oob & (added > 0)).astype(jnp.int32))
             counters = s.counters.replace(rejected_nonfinite=s.counters.rejected_nonfinite + rejected)
-            return (s.replace(buffer=buf, round=r, counters=counters, last_recorded=True),
+            return (s.replace(round=r, counters=counters, last_recorded=True), buf,
                     jnp.stack([added, rejected]).astype(jnp.int32))
 
         def end_episode(s: HostState, initial: bool):
@@ -324,7 +327,7 @@ class HostGate:
 
         self._observe = jax.jit(observe, static_argnames=("initial",))
         self._act = jax.jit(act)
-        self._record = jax.jit(record)
+        self._record = jax.jit(record, donate_argnums=1)
         self._end_episode = jax.jit(end_episode, static_argnames=("initial",))
         self._learn = jax.jit(learn, static_argnames=("first",))
         self._a_size = a_size
@@ -419,7 +422,9 @@ class HostGate:
     def record(self, obs, expert_action) -> bool:
         """Add the last observed frame with the expert's label to D. ``obs`` must be that
         frame's observation (a check against a host that lost a frame). Returns True if the
-        row entered D, False if it was refused as non-finite (counted: ``rejected_nonfinite``)."""
+        row entered D, False if it was refused as non-finite (counted: ``rejected_nonfinite``).
+        The dataset's arrays are written in place (donated): a ``state`` read before this call
+        no longer holds a dataset after it (keep ``jax.device_get(gate.state)`` for a copy)."""
         h = self._host
         if not h.observed:
             raise ValueError("record: no frame observed (call observe(obs) first)")
@@ -433,8 +438,9 @@ class HostGate:
             raise ValueError("record: obs is not the observation of the last observe() call")
         a = _vector(expert_action, self._a_size, "record: expert_action")
         full = self._state
-        part, counts = self._record(_frame_part(full, keep_buffer=True), a, np.int32(self.quota))
-        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds)
+        part, buf, counts = self._record(_frame_part(full), full.buffer, a, np.int32(self.quota))
+        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds,
+                                   buffer=buf)
         added, _ = (int(x) for x in jax.device_get(counts))
         h.labels += added
         h.last_recorded = True
@@ -568,11 +574,11 @@ class _Flags:
     last_obs: np.ndarray
 
 
-def _frame_part(s: HostState, keep_buffer: bool = False) -> HostState:
-    """The state without what a frame leaves as it is: the learner, and the dataset unless
-    ``keep_buffer`` (``record`` writes it). A jitted call copies every array it returns, so
-    the frame's calls take and return only their part."""
-    return s.replace(policy=None, rnd=None, stats=None, thresholds=None, buffer=s.buffer if keep_buffer else None)
+def _frame_part(s: HostState) -> HostState:
+    """The state without the learner and the dataset. A jitted call copies every array it
+    returns, so a frame's calls take and return only what they change (``record`` takes the
+    dataset apart, donated)."""
+    return s.replace(policy=None, rnd=None, stats=None, thresholds=None, buffer=None)
 
 
 def _learner(s: HostState) -> Learner:

@@ -11,6 +11,7 @@ def test_a_tiny_run_times_each_method_and_path(tmp_path, capsys):
     assert bench_host_gate.main(["--preset", "tiny", "--methods", "dagger,rnd_dagger", "--frames", "40",
                                  "--out", str(out)]) == 0
     res = json.loads(out.read_text())
+    assert res["rounds"] == 2 and res["dataset_capacity"] == 200 + 2 * 100  # tiny: D0 200, K = 2, T = 100
     assert res["env"] == "halfcheetah" and res["obs_size"] == 17 and "jax" in res["versions"]
     rows = {(r["method"], r["via"]): r for r in res["rows"]}
     assert set(rows) == {(m, v) for m in ("dagger", "rnd_dagger") for v in ("local", "socket")}
@@ -29,5 +30,7 @@ def test_bad_flags_exit_2(capsys):
     assert "--methods: 'bc' not allowed; allowed: dagger, lazy_dagger" in capsys.readouterr().err
     assert bench_host_gate.main(["--via", "pipe"]) == 2
     assert "--via: 'pipe' not allowed; allowed: local, socket" in capsys.readouterr().err
+    assert bench_host_gate.main(["--rounds", "0"]) == 2
+    assert "--rounds 0: allowed values are integers >= 1" in capsys.readouterr().err
     assert bench_host_gate.main(["--frames", "0"]) == 2
     assert "--frames 0: allowed values are integers >= 1" in capsys.readouterr().err

@@ -2,7 +2,7 @@
 
     python -m experiments.tools.bench_host_gate [--env halfcheetah] [--preset quick]
         [--methods dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger] [--via local,socket]
-        [--frames 2000] [--out results/bench-host-gate.json]
+        [--frames 2000] [--rounds K] [--out results/bench-host-gate.json]
 
 What a game or a robot pays per frame to ask who drives. For each method and path, one gate
 (``host_results.settings``: the benchmark's settings for ``--env``/``--preset``, on an env
@@ -18,7 +18,9 @@ Beside each path's per-frame times (median, 90th and 99th percentile, mean, ms):
 ``jit_ms``, the median of the decision's compiled call alone (``HostGate._observe``, its
 outputs fetched), the floor of the in-process path; the rest is the Python around it (the
 checks, the host copies of the gate's flags, the decision's fields). The socket path adds
-the JSON lines and the localhost round trip of ``GateClient``/``GateServer``.
+the JSON lines and the localhost round trip of ``GateClient``/``GateServer``. ``--rounds K``
+sets the session's rounds, and so its dataset's size (D0 + K x T rows): a label's cost
+should not grow with it.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ def parse_args(argv=None):
     ap.add_argument("--methods", default=",".join(HOST_METHODS))
     ap.add_argument("--via", default=",".join(VIAS))
     ap.add_argument("--frames", type=int, default=2000, help="timed frames per method and path")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="the session's rounds K (sizes its dataset; default: the preset's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/bench-host-gate.json")
     args = ap.parse_args(argv)
@@ -55,6 +59,8 @@ def parse_args(argv=None):
     for v in args.via:
         check_choice("--via", v, VIAS)
     check_positive("--frames", args.frames)
+    if args.rounds is not None:
+        check_positive("--rounds", args.rounds)
     check_seed(args.seed)
     args.out = pathlib.Path(args.out)
     return args
@@ -177,7 +183,8 @@ def run(args) -> int:
     rows = []
     for method in args.methods:
         for via in args.via:
-            cfg, hp, _, _ = host_results.settings(args.env, method, args.preset, args.seed)
+            overrides = {} if args.rounds is None else {"n_iterations": args.rounds}
+            cfg, hp, _, _ = host_results.settings(args.env, method, args.preset, args.seed, overrides)
             stream = Stream(obs_size, cfg.action_space.size, spec.episode_length, args.seed)
             gate = HostGate(external_session(cfg, obs_size), hp, jax.random.key(args.seed), person=False)
             if via == "local":
@@ -194,6 +201,7 @@ def run(args) -> int:
             print(f"{method:16s} {via:6s} {row['median_ms']:.2f} ms a frame (p90 {row['p90_ms']:.2f}, "
                   f"p99 {row['p99_ms']:.2f}){extra}; {row['frames']} frames, {row['labels']} labels", flush=True)
     res = {"env": args.env, "preset": args.preset, "seed": args.seed, "frames": args.frames,
+           "rounds": cfg.n_iterations, "dataset_capacity": int(gate.state.buffer.obs.shape[0]),
            "obs_size": obs_size, "device": device_name(), "versions": versions(), "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))

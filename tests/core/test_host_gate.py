@@ -293,7 +293,9 @@ def test_the_hosts_copy_of_the_flags_follows_every_call_and_an_assigned_state():
         assert _host_flags(gate) == _device_flags(gate), i
         np.testing.assert_array_equal(gate._host.last_obs, np.asarray(gate.state.last_obs))
         if d.label and undo is None and not gate.initial:
-            undo = (gate.state, obs)  # a labelled frame of a collection round, before its record
+            # a labelled frame of a collection round, before its record (which donates the
+            # dataset: a state kept across it is a host copy)
+            undo = (jax.device_get(gate.state), obs)
         if d.label:
             gate.record(obs, np.zeros(2))
             assert _host_flags(gate) == _device_flags(gate), i
@@ -307,10 +309,22 @@ def test_the_hosts_copy_of_the_flags_follows_every_call_and_an_assigned_state():
             first = True
     assert undo is not None and gate.iteration == 0 and not gate.initial
     labels = gate.round_labels
-    gate.state = undo[0]  # back to a frame that asked for a label not yet recorded
+    gate.state = jax.tree.map(jnp.asarray, undo[0])  # back to a frame that asked for a label not yet recorded
     assert _host_flags(gate) == _device_flags(gate) and gate.round_labels < labels
     with pytest.raises(ValueError, match="observe: the previous frame asked for a label"):
         gate.observe(np.zeros(4))
     with pytest.raises(ValueError, match="record: obs is not the observation of the last observe"):
         gate.record(np.zeros(4), np.zeros(2))
     assert gate.record(undo[1], np.zeros(2)) and gate.round_labels == _device_flags(gate)[2]
+
+
+def test_record_writes_the_dataset_in_place_so_a_label_costs_the_same_at_any_size():
+    """``record`` donates the dataset: the old arrays are consumed (no copy per label), and a
+    state read before the call no longer holds them."""
+    gate = HostGate(external_session(config("rnd_dagger", n_envs=1), obs_size=4), HP, jax.random.key(1))
+    before = gate.state
+    assert gate.observe(np.ones(4), first=True).label
+    gate.record(np.ones(4), np.zeros(2))
+    assert before.buffer.obs.is_deleted() and not gate.state.buffer.obs.is_deleted()
+    assert not before.policy.params["params"]["Dense_0"]["kernel"].is_deleted()  # the learner is not donated
+    assert gate.dataset_size == 1 and np.asarray(gate.state.buffer.obs)[0].tolist() == [1.0] * 4
