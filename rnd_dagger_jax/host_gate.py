@@ -161,7 +161,9 @@ def external_session(cfg: SessionConfig, obs_size: int) -> Session:
 
 
 def _vector(x, size: int, what: str, dtype=np.float32) -> np.ndarray:
-    a = np.asarray(x, dtype=dtype)
+    # a copy: the gate keeps the frame's obs (record's check), and a host that reuses its
+    # array for the next frame must not change it
+    a = np.array(x, dtype=dtype)
     if a.shape != (size,):
         raise ValueError(f"{what} has shape {a.shape}; expected ({size},)")
     return a
@@ -321,8 +323,7 @@ class HostGate:
             s, bc_loss, rnd_loss = self.session.learn(hp, s.replace(key=key), k_learn, first=first)
             return s, bc_loss, rnd_loss
 
-        def act(s: HostState, obs):
-            learner = Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
+        def act(learner: Learner, obs):
             return ro.policy_act_fn(learner, method, self.hp)(_Obs(obs[None]), None)[0]
 
         self._observe = jax.jit(observe, static_argnames=("initial",))
@@ -411,8 +412,7 @@ class HostGate:
         full = self._state
         part, (packed, a_pi) = self._observe(self.hp, _frame_part(full), _learner(full), obs,
                                              np.asarray(bool(first)), a_exp, risk_v, initial=initial)
-        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats,
-                                   thresholds=full.thresholds, buffer=full.buffer)
+        self._state = _whole(part, full)
         packed, a_pi = jax.device_get((packed, a_pi))
         expert, label, measure, threshold, alarm, nonfinite = (float(x) for x in packed)
         h.observed, h.last_label, h.last_recorded, h.last_obs = True, bool(label), False, obs
@@ -439,8 +439,7 @@ class HostGate:
         a = _vector(expert_action, self._a_size, "record: expert_action")
         full = self._state
         part, buf, counts = self._record(_frame_part(full), full.buffer, a, np.int32(self.quota))
-        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds,
-                                   buffer=buf)
+        self._state = _whole(part, full, buffer=buf)
         added, _ = (int(x) for x in jax.device_get(counts))
         h.labels += added
         h.last_recorded = True
@@ -460,8 +459,7 @@ class HostGate:
         dropped = h.last_label and not h.last_recorded
         full = self._state
         part = self._end_episode(_frame_part(full), initial=self.initial)
-        self._state = part.replace(policy=full.policy, rnd=full.rnd, stats=full.stats, thresholds=full.thresholds,
-                                   buffer=full.buffer, last_label=jnp.zeros((), bool))
+        self._state = _whole(part, full, last_label=jnp.zeros((), bool))
         h.observed, h.last_label = False, False
         if dropped:
             warnings.warn("end_episode: the last frame's label was not recorded; it is dropped",
@@ -504,7 +502,7 @@ class HostGate:
     def act(self, obs) -> np.ndarray:
         """The learner's action alone (evaluation in the host's env); changes nothing."""
         obs = _vector(obs, self._host.last_obs.shape[0], "act: obs")
-        return np.asarray(self._act(self._state, obs))
+        return np.asarray(self._act(_learner(self._state), obs))
 
     # --- save / load -------------------------------------------------------------------------
     def _meta(self) -> dict:
@@ -579,6 +577,13 @@ def _frame_part(s: HostState) -> HostState:
     returns, so a frame's calls take and return only what they change (``record`` takes the
     dataset apart, donated)."""
     return s.replace(policy=None, rnd=None, stats=None, thresholds=None, buffer=None)
+
+
+def _whole(part: HostState, full: HostState, **changes) -> HostState:
+    """``part`` (from a frame's call on ``_frame_part(full)``) with ``full``'s learner and
+    dataset put back, and ``changes`` on top."""
+    return part.replace(**{"policy": full.policy, "rnd": full.rnd, "stats": full.stats,
+                           "thresholds": full.thresholds, "buffer": full.buffer, **changes})
 
 
 def _learner(s: HostState) -> Learner:

@@ -149,7 +149,7 @@ def measure(gate, stream, method: str, frames: int) -> dict:
             "mean_ms": float(warm.mean()), "fit_s": fits}
 
 
-def jit_floor(gate, stream, method: str, calls: int = 200) -> float:
+def jit_floor(gate, stream, calls: int = 200) -> float:
     """Median ms of the decision's compiled call alone (``HostGate._observe`` on the gate's
     state, its outputs fetched to the host), the state left as it was."""
     import jax
@@ -189,7 +189,7 @@ def run(args) -> int:
             gate = HostGate(external_session(cfg, obs_size), hp, jax.random.key(args.seed), person=False)
             if via == "local":
                 row = measure(gate, stream, method, args.frames)
-                row["jit_ms"] = jit_floor(gate, stream, method)
+                row["jit_ms"] = jit_floor(gate, stream)
             else:
                 from rnd_dagger_jax.gate_client import GateClient
                 from rnd_dagger_jax.gate_server import GateServer
