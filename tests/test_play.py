@@ -285,6 +285,45 @@ def test_hg_dagger_the_person_takes_over_and_hands_back_with_a_key(tmp_path):
     app.close()
 
 
+class BusyClock(VirtualClock):
+    """A virtual clock on a computer that needs ``work`` seconds after each wait (the next
+    frame's gate call, env step and redraw) before the frame is taken."""
+
+    work = 0.0
+
+    def sleep_until(self, t):
+        super().sleep_until(t)
+        self._now += self.work
+
+
+@pytest.mark.parametrize("work", [0.003, 0.008])
+def test_frames_keep_a_fixed_cadence_and_only_a_slip_costs_time(tmp_path, work):
+    # 20x is 5 ms a frame: 3 ms of work a frame fits in it, 8 ms does not (but fits a person's 100 ms)
+    app = PlayApp(settings(tmp_path / "p", expert="oracle", rounds=1, evaluate=False,
+                           session_overrides={**SMALL, "bc_updates": 50, "rnd_updates": 10}),
+                  clock=type("Busy", (BusyClock,), {"work": work}), stream=Log())
+    while app.running and not (app.round_index == 1 and app.retrain is not None):
+        app.tick()
+    every = list({r["frame"]: r for r in frames_of(tmp_path / "p") + app.round_frames}.values())
+    rows = [r for r in every if r["round"] == 1]
+    assert sum(r["pace"] == "fast" for r in rows) > 20 and sum(r["pace"] == "real" for r in rows) > 5
+    steady = 0
+    for a, b in zip(rows, rows[1:]):
+        fits = a["wall_s"] > work
+        assert a["slip_s"] == (0.0 if fits else pytest.approx(a["late_s"]))
+        if b["countdown_s"] == 0 and a["late_s"] == pytest.approx(work) and b["late_s"] == pytest.approx(work):
+            # each frame is due its pace's time after the last was due, however long the work:
+            # only a frame that runs a whole frame late moves the cadence, by its lateness
+            assert b["t_s"] - a["t_s"] == pytest.approx(a["wall_s"] + (0.0 if fits else work), abs=1e-9)
+            steady += 1
+    assert steady > 20
+    person = [r for r in rows if r["driver"] == "person"]  # charged its 0.1 s, never the computer's work
+    assert person and all(r["slip_s"] == 0.0 for r in person)
+    assert app.totals["late_s"] == pytest.approx(sum(r["slip_s"] for r in every))
+    assert (app.totals["late_s"] > 0) == (work > 0.1 / SPEEDUP)
+    app.close()
+
+
 # --- the pieces, without a session -----------------------------------------------------------
 def test_keys_map_to_the_envs_actions():
     np.testing.assert_array_equal(controls.action_vector("racecar", frozenset({"forward", "left"})), [1, 0, 1, 0])

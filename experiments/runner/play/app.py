@@ -432,6 +432,11 @@ class PlayApp:
             labelled = gate.record(self.look.obs, teleop if person else self.look.oracle)
         frame_pace = pace(self.method, person, gate.initial)
         dt = frame_seconds(frame_pace, cfg.speedup)
+        # A fixed cadence: the next frame is due dt after this one was due, so the work
+        # between two frames (the gate's call, the env step, a redraw) does not stretch every
+        # frame. A frame more than a whole frame late restarts the cadence from now (no burst
+        # of catch-up frames); that slip is the only time the computer adds to the session.
+        slip = late if late > dt else 0.0
         obs_look = self.look
         self.env_state, self.look = self.game.step(self.env_state, action)
         self.episode_return += self.look.reward
@@ -441,15 +446,15 @@ class PlayApp:
             "teleop_action": teleop, "action": action, "learner_action": np.asarray(d.action, np.float32),
             "measure": d.measure, "threshold": d.threshold, "alarm": d.alarm, "nonfinite": d.nonfinite,
             "risk": obs_look.risk, "pos": obs_look.pos, "pace": frame_pace, "wall_s": dt,
-            "late_s": late, "countdown_s": p.countdown_s, "t_s": now,
+            "late_s": late, "slip_s": slip, "countdown_s": p.countdown_s, "t_s": now,
             "reward": self.look.reward, "done": self.look.done, "success": self.look.success, "outcome": None,
         }
-        self.totals["late_s"] += late
+        self.totals["late_s"] += slip
         self.totals["countdown_s"] += p.countdown_s
-        if person:  # the frame took its pace's time, and what the computer was late by
-            self.totals["drive_s"] += dt + late
+        if person:  # the frame took its pace's time, and what the computer made the cadence slip
+            self.totals["drive_s"] += dt + slip
         if person or self.method == "hg_dagger" or gate.initial:
-            self.totals["watch_s"] += dt + late + p.countdown_s
+            self.totals["watch_s"] += dt + slip + p.countdown_s
         else:
             self.totals["watch_s"] += p.countdown_s
         self.prev_person = person
@@ -458,7 +463,7 @@ class PlayApp:
         self.frame += 1
         self.episode_t += 1
         self.first = False
-        self.next_due = now + dt
+        self.next_due = (now if slip else self.next_due) + dt
         self._frame_times.append(time.perf_counter())
         self.chart.append(self._chart_point(rec))
         self.trail.append((float(obs_look.pos[0]), float(obs_look.pos[1]), person))
@@ -642,7 +647,8 @@ class PlayApp:
                 "retrains": self.retrains, "episodes": self.episodes,
                 "frame_records": [str(round_file(cfg.out, i).relative_to(cfg.out))
                                   for i in range(len(self.iterations))],
-                "what": "person_drive_s: wall time of the frames the person drove (wall_s + late_s); "
+                "what": "person_drive_s: wall time of the frames the person drove (wall_s, plus slip_s where a "
+                        "frame ran more than a whole frame late and the cadence restarted); "
                         "person_watch_s: the time the person had to look at the game (HG-DAgger and D0: "
                         "every frame; RND-DAgger: the frames driven and the countdowns before them); "
                         "frame records: one JSON line per frame",
