@@ -4,6 +4,7 @@ mode times ours alone. Nothing here needs the peer's venv, the network or a GPU.
 
 import dataclasses
 import json
+import pathlib
 
 import pytest
 
@@ -160,3 +161,37 @@ def test_tiny_mode_times_ours_alone(tmp_path, capsys):
     assert first["expert_driven_fraction_per_round"] == second["expert_driven_fraction_per_round"]
     printed = capsys.readouterr().out
     assert "ours 4 seeds, compile + first run" in printed and "labels/s" in printed
+
+
+def test_the_offline_peer_installs_its_own_wheels_and_mujoco_as_files(tmp_path):
+    own, ours = tmp_path / "peer", tmp_path / "ours"
+    own.mkdir(), ours.mkdir()
+    for name in ("imitation-1.0.1-py3-none-any.whl", "wrapt-1.17.3-cp312-cp312-manylinux1_x86_64.whl",
+                 "gymnasium-0.29.1-py3-none-any.whl"):
+        (own / name).touch()
+    for name in ("mujoco-4.0.1-py3-none-any.whl", "mujoco_core-4.0.1-cp312-cp312-manylinux_2_28_x86_64.whl",
+                 "brax-0.14.2-py3-none-any.whl", "mujoco_mjx-3.17.0-py3-none-any.whl"):
+        (ours / name).touch()
+    args = bvi.offline_install_args([own, ours])
+    assert args[:4] == ["install", "--no-index", "--no-deps", "--no-compile"]
+    assert [pathlib.Path(a).name for a in args[4:]] == [
+        "gymnasium-0.29.1-py3-none-any.whl", "imitation-1.0.1-py3-none-any.whl",
+        "wrapt-1.17.3-cp312-cp312-manylinux1_x86_64.whl", "mujoco-4.0.1-py3-none-any.whl",
+        "mujoco_core-4.0.1-cp312-cp312-manylinux_2_28_x86_64.whl"]  # ours' brax and mjx stay out
+    with pytest.raises(ValueError, match=r"--peer-wheels: no MuJoCo wheel \(mujoco-\*\.whl, mujoco_core-\*\.whl\) in "):
+        bvi.offline_install_args([own])
+    with pytest.raises(ValueError, match=r"--peer-wheels: .*ours holds no imitation wheel; allowed: the peer's set"):
+        bvi.offline_install_args([ours, own])
+
+
+def test_the_peers_processes_run_without_our_pythonpath(monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", "/tmp/site")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    env = bvi.peer_env()
+    assert "PYTHONPATH" not in env and env["OMP_NUM_THREADS"] == "1"
+    assert bvi.peer_env("/tmp/peer-site")["PYTHONPATH"] == "/tmp/peer-site"  # offline: the peer's folder alone
+
+
+def test_a_missing_wheel_folder_exits_2_naming_the_flag(tmp_path, capsys):
+    assert bvi.main(["--peer-wheels", str(tmp_path / "none")]) == 2
+    assert f"--peer-wheels: {tmp_path / 'none'} is not a folder; allowed: folders of wheels" in capsys.readouterr().err
