@@ -351,8 +351,7 @@ def offline_install_args(wheel_dirs: Sequence[pathlib.Path]) -> list:
     if not any(w.name.startswith("imitation-") for w in own):
         raise ValueError(f"--peer-wheels: {dirs[0]} holds no imitation wheel; allowed: the peer's set "
                          "(experiments/device/peer_wheels.sh) as the first folder")
-    mujoco = sorted({w for d in dirs for pattern in MUJOCO_WHEELS for w in d.glob(pattern)} - set(own)) + \
-        [w for w in own if any(w.match(p) for p in MUJOCO_WHEELS)]
+    mujoco = sorted({w for d in dirs for pattern in MUJOCO_WHEELS for w in d.glob(pattern)})
     if not mujoco:
         raise ValueError(f"--peer-wheels: no MuJoCo wheel ({', '.join(MUJOCO_WHEELS)}) in "
                          f"{', '.join(map(str, dirs))}")
@@ -369,7 +368,7 @@ def ensure_peer_venv(venv: pathlib.Path, torch_req: str = PEER_TORCH,
     was done, how long, and the peer's ``python`` and ``pythonpath``."""
     offline = offline_install_args(wheel_dirs) if wheel_dirs else None
     if offline:
-        reqs = [pathlib.Path(a).name for a in offline[4:]] + ["torch: this Python's own"]
+        reqs = [pathlib.Path(a).name for a in offline if a.endswith(".whl")] + ["torch: this Python's own"]
         python, pythonpath = sys.executable, str(venv)
     else:
         reqs, python, pythonpath = [torch_req, *PEER_REQUIREMENTS], str(peer_python(venv)), None

@@ -56,8 +56,8 @@ from rnd_dagger_jax import buffer as buffer_lib
 from rnd_dagger_jax import gates, rnd, spaces
 from rnd_dagger_jax.config import ANY, HyperParams, SessionConfig, strong, validate_hyperparams, validate_triggers
 from rnd_dagger_jax.rollout import Counters, Learner, RoundStats
-from rnd_dagger_jax.session import (IterationMetrics, Session, check_point, iteration_metrics, make_session,
-                                    round_warnings)
+from rnd_dagger_jax.session import (IterationMetrics, Session, check_point, iteration_metrics, learner_of,
+                                    make_session, round_warnings)
 from rnd_dagger_jax.thresholds import Thresholds
 
 FORMAT = 1  # of the files ``save`` writes
@@ -410,7 +410,7 @@ class HostGate:
             risk_v = np.float32(0.0)
         # numpy in, not jnp.asarray: a jitted call takes host arrays without a dispatch each
         full = self._state
-        part, (packed, a_pi) = self._observe(self.hp, _frame_part(full), _learner(full), obs,
+        part, (packed, a_pi) = self._observe(self.hp, _frame_part(full), learner_of(full), obs,
                                              np.asarray(bool(first)), a_exp, risk_v, initial=initial)
         self._state = _whole(part, full)
         packed, a_pi = jax.device_get((packed, a_pi))
@@ -502,7 +502,7 @@ class HostGate:
     def act(self, obs) -> np.ndarray:
         """The learner's action alone (evaluation in the host's env); changes nothing."""
         obs = _vector(obs, self._host.last_obs.shape[0], "act: obs")
-        return np.asarray(self._act(_learner(self._state), obs))
+        return np.asarray(self._act(learner_of(self._state), obs))
 
     # --- save / load -------------------------------------------------------------------------
     def _meta(self) -> dict:
@@ -584,10 +584,6 @@ def _whole(part: HostState, full: HostState, **changes) -> HostState:
     dataset put back, and ``changes`` on top."""
     return part.replace(**{"policy": full.policy, "rnd": full.rnd, "stats": full.stats,
                            "thresholds": full.thresholds, "buffer": full.buffer, **changes})
-
-
-def _learner(s: HostState) -> Learner:
-    return Learner(s.policy.params, s.rnd, s.stats, s.thresholds)
 
 
 def _is_key(x) -> bool:

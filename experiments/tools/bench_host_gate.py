@@ -155,12 +155,13 @@ def jit_floor(gate, stream, calls: int = 200) -> float:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from rnd_dagger_jax.host_gate import _frame_part, _learner
+    from rnd_dagger_jax.host_gate import _frame_part
+    from rnd_dagger_jax.session import learner_of
     obs = jnp.asarray(stream.obs)
     a = jnp.asarray(stream.expert(stream.obs))
     risk = jnp.float32(stream.risk(stream.obs))
     first = jnp.asarray(False)
-    part, learner = _frame_part(gate.state), _learner(gate.state)
+    part, learner = _frame_part(gate.state), learner_of(gate.state)
     out = []
     for _ in range(calls):
         t0 = time.perf_counter()
