@@ -182,3 +182,39 @@ def test_a_round_short_of_its_quota_is_printed_and_recorded(tmp_path, capsys):
     for w in want:
         assert f"pointreach/rnd_dagger: {w}" in printed
     assert [it["labels_added"] for it in m["iterations"][1:]] == [[0, 0], [0, 0]]
+
+
+def test_a_chunk_too_big_for_the_device_is_split_and_compiled_again(finished, tmp_path, monkeypatch, capsys):
+    # two points a chunk by the estimate; the first compiled program of each combination
+    # "needs" 1.2x the allowed memory, so each is split into one-point chunks and compiled again
+    calls = []
+
+    def fake_need(exe):
+        calls.append(exe)
+        allowed = grid_runner.MEMORY_FRACTION * grid_runner.device_memory()
+        return int(1.2 * allowed) if len(calls) % 2 == 1 else 1
+
+    monkeypatch.setattr(grid_runner, "program_bytes", fake_need)
+    out = tmp_path / "replanned"
+    args = [a if a != "2" or i != ARGS.index("--max-lanes") + 1 else "4" for i, a in enumerate(ARGS)]
+    assert grid_search.main(args + ["--out", str(out), "--choices", str(out / "choices.json")]) == 0
+    assert "pointreach/rnd_dagger/000: a chunk of 2 points x 2 seeds needs" in capsys.readouterr().out
+    combos = load(out)["combinations"]
+    assert [(c["chunk_points"], c["chunks"], c["timing"]["memory_replans"], c["timing"]["traces"]) for c in combos] \
+        == [(1, 2, 1, 2), (1, 2, 1, 2)]
+    for a, b in zip(load(out)["points"], load(finished)["points"]):
+        assert a["curves"] == b["curves"]
+
+
+def test_a_point_too_big_for_the_device_is_an_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(grid_runner, "program_bytes", lambda exe: 10 * grid_runner.device_memory())
+    with pytest.raises(MemoryError, match=r"pointreach/rnd_dagger/000: one point a device \(2 seeds\) needs .* GiB "
+                                          r"per device of .* GiB; allowed: fewer --seeds, or more --devices"):
+        run(tmp_path / "huge")
+
+
+def test_each_program_records_what_it_needs(finished):
+    # XLA's memory analysis on the CPU: at least the session state of 1 point x 2 seeds
+    for c in load(finished)["combinations"]:
+        assert c["timing"]["memory_replans"] == 0
+        assert c["timing"]["program_bytes"] > 10_000

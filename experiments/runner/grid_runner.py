@@ -5,8 +5,12 @@ For one (env, method) the grid's points (``grids.axes_of``, expanded by
 ``Combination``: one session, one compiled program ``points x seeds`` of whole sessions
 (``grid.points_run``), traced once and reused for every chunk of the group's points (the last
 chunk padded with copies of its last point, which never reach the outputs). A chunk holds as
-many points as fit ``--max-lanes`` lanes and a quarter of the device's memory; on several
-devices the points axis is split over them (``rnd_dagger_jax.sharding``). All combinations
+many points as fit ``--max-lanes`` lanes and a quarter of the device's memory (an estimate
+from the session's state); once compiled, the program's own need (XLA's memory analysis)
+is checked against ``MEMORY_FRACTION`` of the device's memory, and a chunk that would not
+fit is split smaller and compiled again, before any of its points run (printed, and counted
+as ``memory_replans`` in grid.json's timing). On several devices the points axis is split
+over them (``rnd_dagger_jax.sharding``). All combinations
 compile in a thread pool while earlier ones run (tracing one at a time, as the benchmark
 does, so that persistent-cache keys stay stable).
 
@@ -32,6 +36,9 @@ from experiments.runner import grids, presets
 CURVE_FIELDS = ("task_performance", "dataset_size", "context_switches", "expert_frames",
                 "total_expert_time", "labels_added", "alarm_frames", "nonfinite_measures",
                 "nonfinite_returns", "nonfinite_obs", "labels_out_of_bounds")
+# The share of a device's memory a compiled chunk may need (arguments, outputs and XLA's
+# temporaries, per device); the rest is the runtime's own and the next program's.
+MEMORY_FRACTION = 0.8
 # a hook the tests use to interrupt a run after a chunk (None: never)
 after_chunk: Optional[Callable[[str], None]] = None
 
@@ -159,6 +166,8 @@ class Combination:
         self.compile_s = None
         self.chunk_points = None
         self.chunks: List[List[int]] = []
+        self.program_bytes = None  # what the compiled chunk needs per device (None: unknown)
+        self.memory_replans = 0
 
     def chunk_path(self, j: int) -> pathlib.Path:
         return self.mg.folder / "chunks" / f"{self.index:03d}-{j:03d}.json"
@@ -172,6 +181,7 @@ class Combination:
             meta = json.loads(self.meta_path().read_text())
             self.chunk_points, self.chunks = meta["chunk_points"], meta["chunks"]
             self.compile_s, self.traces = meta.get("compile_s"), meta.get("traces", 0)
+            self.program_bytes, self.memory_replans = meta.get("program_bytes"), meta.get("memory_replans", 0)
             return
         self.build()
         per_lane = self.lane_bytes()
@@ -180,6 +190,9 @@ class Combination:
         lanes = min(max_lanes, fit) * n_devices
         cp = max(1, lanes // seeds)
         cp = min(cp, len(self.point_ids))
+        self.split(cp, n_devices)
+
+    def split(self, cp: int, n_devices: int) -> None:
         cp = -(-cp // n_devices) * n_devices  # every device gets as many points
         self.chunk_points = cp
         self.chunks = [self.point_ids[i:i + cp] for i in range(0, len(self.point_ids), cp)]
@@ -188,7 +201,9 @@ class Combination:
     def write_meta(self) -> None:
         write_json(self.meta_path(), {"static": self.static, "points": self.point_ids,
                                       "chunk_points": self.chunk_points, "chunks": self.chunks,
-                                      "compile_s": self.compile_s, "traces": self.traces})
+                                      "compile_s": self.compile_s, "traces": self.traces,
+                                      "program_bytes": self.program_bytes,
+                                      "memory_replans": self.memory_replans})
 
     def done(self) -> bool:
         return bool(self.chunks) and all(self.chunk_path(j).exists() for j in range(len(self.chunks)))
@@ -233,19 +248,47 @@ class Combination:
 
         batched = grid.points_run(counted)
         self.keys = seed_keys(0, self.mg.args.seeds, first=self.mg.args.seed)
-        hp0 = self.chunk_hp(0)
+        n_dev = 1 if mesh is None else mesh.size
         if mesh is None:
             fn = jax.jit(batched)
         else:
             fn = sharding.shard_batched(batched, mesh, (0, None), 0)
-            hp0, self.keys = sharding.shard_axis(hp0, mesh), sharding.replicate(self.keys, mesh)
+            self.keys = sharding.replicate(self.keys, mesh)
         self.mesh = mesh
-        with lock:
-            traced = fn.trace(hp0, self.keys)
-        self.exe = traced.lower().compile(options)
+        while True:
+            hp0 = self.chunk_hp(0)
+            if mesh is not None:
+                hp0 = sharding.shard_axis(hp0, mesh)
+            with lock:
+                traced = fn.trace(hp0, self.keys)
+            self.exe = traced.lower().compile(options)
+            self.program_bytes = program_bytes(self.exe)
+            have = int(MEMORY_FRACTION * device_memory())
+            if self.program_bytes is None or self.program_bytes <= have:
+                break
+            cp = self.smaller_chunk(have, n_dev)
+            print(f"  {self.name}: a chunk of {self.chunk_points} points x {self.mg.args.seeds} seeds needs "
+                  f"{self.program_bytes / 2**30:.1f} GiB per device, more than {MEMORY_FRACTION:.0%} of its "
+                  f"{device_memory() / 2**30:.1f} GiB: {cp} points a chunk, compiling again", flush=True)
+            self.memory_replans += 1
+            self.split(cp, n_dev)
         self.compile_s = time.perf_counter() - t0
         self.write_meta()
         return self
+
+    def smaller_chunk(self, have: int, n_dev: int) -> int:
+        """The chunk size that fits ``have`` bytes, scaled from the compiled one (a program's
+        need grows about linearly with its points); an error when no smaller split is left."""
+        if any(self.chunk_path(j).exists() for j in range(len(self.chunks))):
+            raise MemoryError(f"{self.name}: its finished chunks ran {self.chunk_points} points a chunk, "
+                              f"which now needs {self.program_bytes / 2**30:.1f} GiB per device of "
+                              f"{have / 2**30:.1f} GiB; rerun without --resume into a new --out")
+        if self.chunk_points <= n_dev:
+            raise MemoryError(f"{self.name}: one point a device ({self.mg.args.seeds} seeds) needs "
+                              f"{self.program_bytes / 2**30:.1f} GiB per device of {have / 2**30:.1f} GiB; "
+                              f"allowed: fewer --seeds, or more --devices")
+        cp = int(self.chunk_points * 0.9 * have / self.program_bytes) // n_dev * n_dev
+        return min(max(cp, n_dev), self.chunk_points - n_dev)
 
     def run(self) -> None:
         import jax
@@ -274,7 +317,8 @@ class Combination:
         run_s = sum(json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks)))
         return {"index": self.index, "static": self.static, "points": len(self.point_ids),
                 "chunk_points": self.chunk_points, "chunks": len(self.chunks),
-                "timing": {"traces": self.traces, "compile_s": self.compile_s, "run_s": run_s}}
+                "timing": {"traces": self.traces, "compile_s": self.compile_s, "run_s": run_s,
+                           "program_bytes": self.program_bytes, "memory_replans": self.memory_replans}}
 
 
 def enable_cache() -> None:
@@ -291,6 +335,19 @@ def start_run(args, run: dict) -> None:
     enable_cache()
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "grid_run.json", run)
+
+
+def program_bytes(exe) -> Optional[int]:
+    """Bytes a compiled program needs per device (arguments, outputs, temporaries, less what
+    its outputs alias), from XLA's memory analysis; None where the backend gives none."""
+    try:
+        m = exe.memory_analysis()
+    except Exception:  # noqa: BLE001 - a backend without memory analysis
+        return None
+    if m is None:
+        return None
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+               - getattr(m, "alias_size_in_bytes", 0))
 
 
 def device_memory() -> int:
