@@ -5,6 +5,10 @@
 # for Python 3.12 with every package the image already has pinned to its version
 # (results/paper-h100/logs/gpu-pip.txt, torch among them), less those the image has: what
 # it lacks, and the two it has at versions the peer refuses (huggingface-hub < 1, wrapt < 2).
+# datasets is 2.21.0, not the 2.14.4 that pip picks: 2.14.4 imports pa.PyExtensionType, which
+# the image's pyarrow 25 no longer has (the peer failed so on the H100, 2026-12-21); 2.16-2.18
+# need pyarrow_hotfix; 2.21.0 imports and builds a Dataset beside pyarrow 25.0.1, fsspec
+# 2026.7.0 and huggingface-hub 0.36.2 (checked here in a venv of those versions).
 # MuJoCo comes from .whl (the benchmark's own wheels).
 set -e
 rm -rf .whl-peer
