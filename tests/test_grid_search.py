@@ -218,3 +218,22 @@ def test_each_program_records_what_it_needs(finished):
     for c in load(finished)["combinations"]:
         assert c["timing"]["memory_replans"] == 0
         assert c["timing"]["program_bytes"] > 10_000
+
+
+def test_a_chunk_far_below_the_device_grows_once_within_max_lanes(finished, tmp_path, monkeypatch, capsys):
+    # the estimate allows one lane (one point a chunk, two chunks a combination); the compiled
+    # program needs far less than the device holds, so each combination grows to --max-lanes
+    # 4 / 2 seeds = 2 points, one chunk, and is compiled again, once
+    monkeypatch.setattr(grid_runner, "GROW_ON_CPU", True)
+    monkeypatch.setattr(grid_runner.Combination, "lane_bytes", lambda self: grid_runner.device_memory())
+    out = tmp_path / "grown"
+    args = [a if a != "2" or i != ARGS.index("--max-lanes") + 1 else "4" for i, a in enumerate(ARGS)]
+    assert grid_search.main(args + ["--out", str(out), "--choices", str(out / "choices.json")]) == 0
+    assert "pointreach/rnd_dagger/001: a chunk of 1 points x 2 seeds needs" in capsys.readouterr().out
+    combos = load(out)["combinations"]
+    assert [(c["chunk_points"], c["chunks"], c["timing"]["memory_replans"], c["timing"]["traces"]) for c in combos] \
+        == [(2, 1, 1, 2), (2, 1, 1, 2)]
+    for a, b in zip(load(out)["points"], load(finished)["points"]):
+        for f in ("dataset_size", "context_switches", "total_expert_time"):
+            assert a["curves"][f] == b["curves"][f], f
+        np.testing.assert_allclose(a["curves"]["task_performance"], b["curves"]["task_performance"], atol=1e-6)

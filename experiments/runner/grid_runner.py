@@ -8,8 +8,9 @@ chunk padded with copies of its last point, which never reach the outputs). A ch
 many points as fit ``--max-lanes`` lanes and a quarter of the device's memory (an estimate
 from the session's state); once compiled, the program's own need (XLA's memory analysis)
 is checked against ``MEMORY_FRACTION`` of the device's memory, and a chunk that would not
-fit is split smaller and compiled again, before any of its points run (printed, and counted
-as ``memory_replans`` in grid.json's timing). On several devices the points axis is split
+fit is split smaller and compiled again, before any of its points run; on an accelerator a
+chunk that needs under ``MEMORY_GROW_BELOW`` of it grows once, within ``--max-lanes`` (each
+printed, and counted as ``memory_replans`` in grid.json's timing). On several devices the points axis is split
 over them (``rnd_dagger_jax.sharding``). All combinations
 compile in a thread pool while earlier ones run (tracing one at a time, as the benchmark
 does, so that persistent-cache keys stay stable).
@@ -39,6 +40,12 @@ CURVE_FIELDS = ("task_performance", "dataset_size", "context_switches", "expert_
 # The share of a device's memory a compiled chunk may need (arguments, outputs and XLA's
 # temporaries, per device); the rest is the runtime's own and the next program's.
 MEMORY_FRACTION = 0.8
+# On an accelerator a compiled chunk that needs less than this share of that memory, with
+# points left over for later chunks, grows once (to what fits, within --max-lanes) and is
+# compiled again: a session's time there is nearly flat in its lanes (its SGD steps run one
+# after another), so fewer, wider chunks finish sooner. Not on a CPU, which pays per lane.
+MEMORY_GROW_BELOW = 0.5
+GROW_ON_CPU = False  # the tests turn it on
 # a hook the tests use to interrupt a run after a chunk (None: never)
 after_chunk: Optional[Callable[[str], None]] = None
 
@@ -255,6 +262,7 @@ class Combination:
             fn = sharding.shard_batched(batched, mesh, (0, None), 0)
             self.keys = sharding.replicate(self.keys, mesh)
         self.mesh = mesh
+        may_grow = GROW_ON_CPU or jax.default_backend() != "cpu"
         while True:
             hp0 = self.chunk_hp(0)
             if mesh is not None:
@@ -264,17 +272,36 @@ class Combination:
             self.exe = traced.lower().compile(options)
             self.program_bytes = program_bytes(self.exe)
             have = int(MEMORY_FRACTION * device_memory())
-            if self.program_bytes is None or self.program_bytes <= have:
+            if self.program_bytes is None:
                 break
-            cp = self.smaller_chunk(have, n_dev)
+            if self.program_bytes > have:
+                cp, why = self.smaller_chunk(have, n_dev), "more than"
+            elif may_grow and self.program_bytes < MEMORY_GROW_BELOW * have:
+                cp, why = self.larger_chunk(have, n_dev), "under half of"
+                may_grow = False  # once: a grown chunk only shrinks again
+                if cp <= self.chunk_points:
+                    break
+            else:
+                break
             print(f"  {self.name}: a chunk of {self.chunk_points} points x {self.mg.args.seeds} seeds needs "
-                  f"{self.program_bytes / 2**30:.1f} GiB per device, more than {MEMORY_FRACTION:.0%} of its "
+                  f"{self.program_bytes / 2**30:.2f} GiB per device, {why} {MEMORY_FRACTION:.0%} of its "
                   f"{device_memory() / 2**30:.1f} GiB: {cp} points a chunk, compiling again", flush=True)
             self.memory_replans += 1
             self.split(cp, n_dev)
         self.compile_s = time.perf_counter() - t0
         self.write_meta()
         return self
+
+    def larger_chunk(self, have: int, n_dev: int) -> int:
+        """The chunk size that fills ``have`` bytes (scaled as ``smaller_chunk`` does), within
+        ``--max-lanes`` per device and the combination's points; the current size when some
+        chunk has already run (a resumed split stays as it ran)."""
+        if any(self.chunk_path(j).exists() for j in range(len(self.chunks))) or len(self.chunks) < 2:
+            return self.chunk_points
+        seeds = self.mg.args.seeds
+        cp = int(self.chunk_points * 0.9 * have / max(1, self.program_bytes))
+        cp = min(cp, max(1, self.mg.args.max_lanes * n_dev // seeds), len(self.point_ids))
+        return max(self.chunk_points, cp // n_dev * n_dev)
 
     def smaller_chunk(self, have: int, n_dev: int) -> int:
         """The chunk size that fits ``have`` bytes, scaled from the compiled one (a program's
