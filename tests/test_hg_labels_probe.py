@@ -40,3 +40,14 @@ def test_bad_counts_exit_2_naming_the_flag(capsys):
         probe.main(["--rounds", "0"])
     assert e.value.code == 2
     assert "--rounds 0: allowed: an int >= 1" in capsys.readouterr().err
+
+
+def test_the_means_leave_out_seeds_without_hg_labels():
+    row = lambda n, perf: {"seed": 0, "labels": {"n": n}, "where": {"HG-DAgger": {"n": n}, "RND-DAgger (first n)": {"n": n}},
+                           "refit": dict(zip(probe.VARIANTS, perf))}
+    out = {"seeds": [row(10, (1.0, 2.0, 4.0)), row(0, (5.0, 5.0, 5.0)), row(20, (3.0, 2.0, 8.0))]}
+    last = probe.summary_lines(out)[-1]
+    assert last == ("mean over 2 seeds 2 / 2 / 6; HG labels minus as many RND labels: -4 ± 2 (mean ± SE) "
+                    "(1 seed(s) without HG labels left out)")
+    assert probe.summary_lines({"seeds": [row(0, (1.0, 1.0, 1.0))]})[-1] == \
+        "no seed has HG labels: nothing to compare (1 seed(s) without HG labels left out)"

@@ -123,11 +123,17 @@ def summary_lines(out: dict) -> list:
                      f"| {g(h, 'outside_d0_range', '.2f')} / {g(d, 'outside_d0_range', '.2f')} "
                      f"| {g(h, 'saturated_actions', '.2f')} / {g(d, 'saturated_actions', '.2f')} "
                      f"| {' / '.join(format(r['refit'][v], '.4g') for v in VARIANTS)} |")
-    ret = np.asarray([[r["refit"][v] for v in VARIANTS] for r in out["seeds"]])
+    # seeds where HG-DAgger added no label fit the same D three times: left out of the means
+    used = [r for r in out["seeds"] if r["labels"]["n"] > 0]
+    left = len(out["seeds"]) - len(used)
+    note = f" ({left} seed(s) without HG labels left out)" if left else ""
+    if not used:
+        return lines + [f"no seed has HG labels: nothing to compare{note}"]
+    ret = np.asarray([[r["refit"][v] for v in VARIANTS] for r in used])
     diff = ret[:, 1] - ret[:, 2]
-    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else 0.0
-    lines.append(f"mean {' / '.join(format(x, '.3g') for x in ret.mean(0))}; HG labels minus as many RND "
-                 f"labels: {diff.mean():.3g} ± {se:.2g} (mean ± SE over seeds)")
+    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
+    lines.append(f"mean over {len(used)} seeds {' / '.join(format(x, '.4g') for x in ret.mean(0))}; HG labels "
+                 f"minus as many RND labels: {diff.mean():.4g} ± {se:.2g} (mean ± SE){note}")
     return lines
 
 
