@@ -18,8 +18,10 @@ ARGS = ["--env", "pointreach", "--method", "rnd_dagger", "--grid", "small", "--p
         "--seeds", "2", "--max-lanes", "2"]
 
 
-def run(out, *extra):
-    return grid_search.main(ARGS + ["--out", str(out), "--choices", str(out / "choices.json"), *extra])
+def run(out, *extra, lanes=2):
+    args = list(ARGS)
+    args[args.index("--max-lanes") + 1] = str(lanes)
+    return grid_search.main(args + ["--out", str(out), "--choices", str(out / "choices.json"), *extra])
 
 
 @pytest.fixture(scope="module")
@@ -196,8 +198,7 @@ def test_a_chunk_too_big_for_the_device_is_split_and_compiled_again(finished, tm
 
     monkeypatch.setattr(grid_runner, "program_bytes", fake_need)
     out = tmp_path / "replanned"
-    args = [a if a != "2" or i != ARGS.index("--max-lanes") + 1 else "4" for i, a in enumerate(ARGS)]
-    assert grid_search.main(args + ["--out", str(out), "--choices", str(out / "choices.json")]) == 0
+    assert run(out, lanes=4) == 0
     assert "pointreach/rnd_dagger/000: a chunk of 2 points x 2 seeds needs" in capsys.readouterr().out
     combos = load(out)["combinations"]
     assert [(c["chunk_points"], c["chunks"], c["timing"]["memory_replans"], c["timing"]["traces"]) for c in combos] \
@@ -227,8 +228,7 @@ def test_a_chunk_far_below_the_device_grows_once_within_max_lanes(finished, tmp_
     monkeypatch.setattr(grid_runner, "GROW_ON_CPU", True)
     monkeypatch.setattr(grid_runner.Combination, "lane_bytes", lambda self: grid_runner.device_memory())
     out = tmp_path / "grown"
-    args = [a if a != "2" or i != ARGS.index("--max-lanes") + 1 else "4" for i, a in enumerate(ARGS)]
-    assert grid_search.main(args + ["--out", str(out), "--choices", str(out / "choices.json")]) == 0
+    assert run(out, lanes=4) == 0
     assert "pointreach/rnd_dagger/001: a chunk of 1 points x 2 seeds needs" in capsys.readouterr().out
     combos = load(out)["combinations"]
     assert [(c["chunk_points"], c["chunks"], c["timing"]["memory_replans"], c["timing"]["traces"]) for c in combos] \

@@ -27,8 +27,11 @@ def test_label_stats_measures_distance_range_frame_and_saturation():
 def test_with_rows_puts_the_first_n_rows_after_d0_and_sets_the_count():
     buf = buffer_lib.init(8, 2, 1, 0)
     buf = buf.replace(obs=buf.obs.at[:3].set(1.0), count=np.int32(5))
-    other = np.arange(20, dtype=np.float32).reshape(10, 2)
-    out = probe.with_rows(buf, 3, other, other[:, :1], np.zeros((10, 0)), np.arange(10), np.arange(10), 2)
+    rows = np.arange(20, dtype=np.float32).reshape(10, 2)
+    src = buffer_lib.init(13, 2, 1, 0)  # its rows 3.. are the rows above
+    src = src.replace(obs=src.obs.at[3:].set(rows), action=src.action.at[3:].set(rows[:, :1]),
+                      t=src.t.at[3:].set(np.arange(10)), episode=src.episode.at[3:].set(np.arange(10)))
+    out = probe.with_rows(buf, src, 3, 2)
     assert int(out.count) == 5
     np.testing.assert_array_equal(np.asarray(out.obs[:5]), [[1, 1], [1, 1], [1, 1], [0, 1], [2, 3]])
     np.testing.assert_array_equal(np.asarray(out.action[3:5, 0]), [0, 2])

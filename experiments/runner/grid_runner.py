@@ -10,9 +10,8 @@ from the session's state); once compiled, the program's own need (XLA's memory a
 is checked against ``MEMORY_FRACTION`` of the device's memory, and a chunk that would not
 fit is split smaller and compiled again, before any of its points run; on an accelerator a
 chunk that needs under ``MEMORY_GROW_BELOW`` of it grows once, within ``--max-lanes`` (each
-printed, and counted as ``memory_replans`` in grid.json's timing). On several devices the points axis is split
-over them (``rnd_dagger_jax.sharding``). All combinations
-compile in a thread pool while earlier ones run (tracing one at a time, as the benchmark
+printed, and counted as ``memory_replans`` in grid.json's timing). On several devices the
+points axis is split over them (``rnd_dagger_jax.sharding``). All combinations compile in a thread pool while earlier ones run (tracing one at a time, as the benchmark
 does, so that persistent-cache keys stay stable).
 
 Every finished chunk is written at once (``OUT/<env>/<method>/chunks/``): a killed grid,
@@ -277,7 +276,7 @@ class Combination:
             if self.program_bytes > have:
                 cp, why = self.smaller_chunk(have, n_dev), "more than"
             elif may_grow and self.program_bytes < MEMORY_GROW_BELOW * have:
-                cp, why = self.larger_chunk(have, n_dev), "under half of"
+                cp, why = self.larger_chunk(have, n_dev), f"under {MEMORY_GROW_BELOW:.0%} of"
                 may_grow = False  # once: a grown chunk only shrinks again
                 if cp <= self.chunk_points:
                     break
@@ -292,21 +291,27 @@ class Combination:
         self.write_meta()
         return self
 
+    def ran_any(self) -> bool:
+        return any(self.chunk_path(j).exists() for j in range(len(self.chunks)))
+
+    def fitting(self, have: int) -> int:
+        """Points a chunk of ``have`` bytes holds, scaled from the compiled one (a program's
+        need grows about linearly with its points), with a 10% margin."""
+        return int(self.chunk_points * 0.9 * have / max(1, self.program_bytes))
+
     def larger_chunk(self, have: int, n_dev: int) -> int:
-        """The chunk size that fills ``have`` bytes (scaled as ``smaller_chunk`` does), within
-        ``--max-lanes`` per device and the combination's points; the current size when some
-        chunk has already run (a resumed split stays as it ran)."""
-        if any(self.chunk_path(j).exists() for j in range(len(self.chunks))) or len(self.chunks) < 2:
+        """The chunk size that fills ``have`` bytes, within ``--max-lanes`` per device and the
+        combination's points; the current size when some chunk has already run (a resumed
+        split stays as it ran)."""
+        if self.ran_any() or len(self.chunks) < 2:
             return self.chunk_points
-        seeds = self.mg.args.seeds
-        cp = int(self.chunk_points * 0.9 * have / max(1, self.program_bytes))
-        cp = min(cp, max(1, self.mg.args.max_lanes * n_dev // seeds), len(self.point_ids))
+        cp = min(self.fitting(have), max(1, self.mg.args.max_lanes * n_dev // self.mg.args.seeds),
+                 len(self.point_ids))
         return max(self.chunk_points, cp // n_dev * n_dev)
 
     def smaller_chunk(self, have: int, n_dev: int) -> int:
-        """The chunk size that fits ``have`` bytes, scaled from the compiled one (a program's
-        need grows about linearly with its points); an error when no smaller split is left."""
-        if any(self.chunk_path(j).exists() for j in range(len(self.chunks))):
+        """The chunk size that fits ``have`` bytes; an error when no smaller split is left."""
+        if self.ran_any():
             raise MemoryError(f"{self.name}: its finished chunks ran {self.chunk_points} points a chunk, "
                               f"which now needs {self.program_bytes / 2**30:.1f} GiB per device of "
                               f"{have / 2**30:.1f} GiB; rerun without --resume into a new --out")
@@ -314,8 +319,7 @@ class Combination:
             raise MemoryError(f"{self.name}: one point a device ({self.mg.args.seeds} seeds) needs "
                               f"{self.program_bytes / 2**30:.1f} GiB per device of {have / 2**30:.1f} GiB; "
                               f"allowed: fewer --seeds, or more --devices")
-        cp = int(self.chunk_points * 0.9 * have / self.program_bytes) // n_dev * n_dev
-        return min(max(cp, n_dev), self.chunk_points - n_dev)
+        return min(max(self.fitting(have) // n_dev * n_dev, n_dev), self.chunk_points - n_dev)
 
     def run(self) -> None:
         import jax

@@ -52,12 +52,12 @@ def label_stats(d0: np.ndarray, labels: np.ndarray, t: np.ndarray, actions: np.n
             "saturated_actions": None if bound is None else float((np.abs(actions) > 0.95 * bound).mean())}
 
 
-def with_rows(buf, n0: int, obs, action, rnd_input, episode, t, n: int):
-    """``buf`` with rows [n0, n0 + n) replaced by the first n of the given rows, count n0 + n."""
-    put = lambda a, b: a.at[n0:n0 + n].set(b[:n])
-    return buf.replace(obs=put(buf.obs, obs), action=put(buf.action, action),
-                       rnd_input=put(buf.rnd_input, rnd_input), episode=put(buf.episode, episode),
-                       t=put(buf.t, t), count=jnp.asarray(n0 + n, jnp.int32))
+def with_rows(buf, src, n0: int, n: int):
+    """``buf`` with its rows [n0, n0 + n) taken from buffer ``src``'s, count n0 + n."""
+    put = lambda a, b: a.at[n0:n0 + n].set(b[n0:n0 + n])
+    return buf.replace(obs=put(buf.obs, src.obs), action=put(buf.action, src.action),
+                       rnd_input=put(buf.rnd_input, src.rnd_input), episode=put(buf.episode, src.episode),
+                       t=put(buf.t, src.t), count=jnp.asarray(n0 + n, jnp.int32))
 
 
 def probe(env_name: str, preset: str, rounds: int, seeds: int, eval_episodes: int, first_seed: int) -> dict:
@@ -98,8 +98,7 @@ def probe(env_name: str, preset: str, rounds: int, seeds: int, eval_episodes: in
                  "RND-DAgger (first n)": label_stats(d0, *rows(b_rnd, n), bound)}
         base = hg.replace(buffer=b_hg.replace(count=jnp.asarray(n0, jnp.int32)))
         only_hg = hg.replace(buffer=b_hg.replace(count=jnp.asarray(n0 + n, jnp.int32)))
-        mixed = hg.replace(buffer=with_rows(b_hg, n0, b_rnd.obs[n0:], b_rnd.action[n0:], b_rnd.rnd_input[n0:],
-                                            b_rnd.episode[n0:], b_rnd.t[n0:], n))
+        mixed = hg.replace(buffer=with_rows(b_hg, b_rnd, n0, n))
         states += [base, only_hg, mixed]
         fit_keys += [jax.random.fold_in(keys[j], 7)] * len(VARIANTS)  # the same fit and episodes
         curves = {meth: np.asarray(m.task_performance[i, j]).round(1).tolist() for i, meth in enumerate(METHODS)}
