@@ -2,7 +2,7 @@
 
     python -m experiments.ablations [--env racecar,maze,halfcheetah] [--preset paper|quick|tiny]
         [--seeds 8] [--seed 0] [--choices experiments/grid_choices.json] [--out results/ablations-PRESET]
-        [--resume] [--devices N] [--max-lanes N]
+        [--resume] [--devices N] [--max-lanes N] [--stop-after SECONDS]
 
 Rows, per env, each a variant of a method's chosen hyperparameters (the grid search's
 choice for this env and preset where there is one, Table 4's otherwise; the table says which):
@@ -21,12 +21,15 @@ All variants of one method and static shape run in one compiled program (points 
 ``experiments/runner/grid_runner.py``), each finished chunk kept for ``--resume``. Output:
 ``OUT/<env>/<method>/grid.json`` (every row's curves), ``OUT/<env>_ablations.md`` and
 ``OUT/<env>_ablations.png`` (task performance and context switches against dataset size).
+``--stop-after S`` starts no chunk that would not finish within S seconds and exits with
+code 3 (no tables yet) naming the chunks left, as ``experiments.grid_search`` does.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import time
@@ -35,6 +38,7 @@ from typing import Dict, List, Tuple
 import numpy as np
 
 EXIT_BAD_INPUT = 2
+EXIT_STOPPED = 3
 
 # The paper's Table 5 (HalfCheetah) and Table 3 rows: (task performance, context switches)
 PAPER = {
@@ -67,7 +71,12 @@ def parse_args(argv=None):
     p.add_argument("--max-lanes", type=int, default=None)
     p.add_argument("--compile-workers", type=int, default=None)
     p.add_argument("--compiler-options", default="default")
+    p.add_argument("--stop-after", type=float, default=None)
+    started = time.monotonic()
     a = p.parse_args(argv)
+    if a.stop_after is not None and not a.stop_after > 0:
+        raise ValueError(f"--stop-after {a.stop_after:g}: allowed values are numbers of seconds > 0")
+    a.deadline = None if a.stop_after is None else started + a.stop_after
     a.envs = [e for e in a.env.split(",") if e]
     if not a.envs:
         raise ValueError("--env needs at least one name")
@@ -183,7 +192,7 @@ def main(argv=None) -> int:
         args = parse_args(argv)
         run = {**grid_runner.run_descriptor(args), "choices": {e: args.choices_data.get(e, {}).get(args.preset, {})
                                                                for e in args.envs}}
-        check_out(args, run)
+        run = check_out(args, run)
         plans = {e: rows(e, args) for e in args.envs}
         grids_ = {(e, m): grid_runner.MethodGrid(e, m, args, points=[v for _, v in r], choices=args.choices_data)
                   for e, plan in plans.items() for m, r in plan.items()}
@@ -199,12 +208,16 @@ def main(argv=None) -> int:
     done = {}
 
     def on_done(mg):
-        res = mg.assemble(device_name())
+        res = mg.assemble()
         res["labels"] = [label for label, _ in plans[mg.env][mg.method]]
         grid_runner.write_json(mg.folder / "grid.json", res)
         done[(mg.env, mg.method)] = res
 
-    grid_runner.run_all(list(grids_.values()), args, compiler_options(args.compiler_options), TRACE_LOCK, on_done)
+    left = grid_runner.run_all(list(grids_.values()), args, compiler_options(args.compiler_options), TRACE_LOCK, on_done)
+    if left:
+        print(f"stopped after {time.perf_counter() - t0:.0f} s (--stop-after {args.stop_after:g}): {len(left)} "
+              f"chunks not started ({', '.join(left)}); rerun with --resume for the rest", flush=True)
+        return EXIT_STOPPED
     for e, plan in plans.items():
         results = {m: done[(e, m)] for m in plan}
         labels = {m: [label for label, _ in r] for m, r in plan.items()}
@@ -216,4 +229,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if code == EXIT_STOPPED:  # a compilation abandoned at the deadline is not waited for
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

@@ -4,7 +4,7 @@
         --method rnd_dagger[,dagger,lazy_dagger,ensemble_dagger] --grid paper|vmappable|small|met
         [--preset paper|quick|tiny] [--seeds 8] [--seed 1000] [--out results/grid-NAME]
         [--axis NAME=v1,v2,...] [--resume] [--devices N] [--max-lanes N] [--compile-workers N] [--choices PATH]
-        [--zero-factors off|literal] [--threshold-rows heldout|train]
+        [--zero-factors off|literal] [--threshold-rows heldout|train] [--stop-after SECONDS]
 
 The grids are data (``experiments/runner/grids.py``). The points of one combination of static
 values (sizes, history, N) run together x seeds in one compiled program, in chunks that fit
@@ -19,19 +19,25 @@ curves; compile and run times per combination), ``OUT/<env>/<method>/heat_*.png`
 ``OUT/table.md``, and the choice in ``--choices`` (default ``experiments/grid_choices.json``),
 which the benchmark reads as its defaults (``--defaults table4`` keeps Table 4's).
 Bad grid names, empty axes, unknown methods or an ``--out`` of another run exit with code 2
-before compiling.
+before compiling. ``--resume`` may name more envs or methods than the run in ``--out`` had
+(each (env, method) grid has its own folder; ``table.md`` lists them all); any other
+setting must match. ``--stop-after S`` starts no chunk that would not finish within S
+seconds of the command's start (estimated from finished chunks), and exits with code 3,
+naming the chunks left for the next ``--resume``, once nothing more fits.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import threading
 import time
 
 EXIT_BAD_INPUT = 2
+EXIT_STOPPED = 3  # --stop-after came first: finished chunks are kept, resume for the rest
 DEFAULT_CHOICES = pathlib.Path(__file__).parent / "grid_choices.json"
 
 
@@ -58,6 +64,9 @@ def parse_args(argv=None):
     p.add_argument("--zero-factors", default="off")
     p.add_argument("--threshold-rows", default="heldout")
     p.add_argument("--compiler-options", default="default")
+    p.add_argument("--stop-after", type=float, default=None,
+                   help="seconds: start no chunk that would not finish within them (default: no limit)")
+    started = time.monotonic()
     a = p.parse_args(argv)
 
     a.envs = [e for e in a.env.split(",") if e]
@@ -85,6 +94,9 @@ def parse_args(argv=None):
     from experiments.benchmark import COMPILER_CHOICES
     if a.compiler_options not in COMPILER_CHOICES:
         raise ValueError(f"--compiler-options {a.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
+    if a.stop_after is not None and not a.stop_after > 0:
+        raise ValueError(f"--stop-after {a.stop_after:g}: allowed values are numbers of seconds > 0")
+    a.deadline = None if a.stop_after is None else started + a.stop_after
     for flag in ("max_lanes", "compile_workers", "devices"):
         v = getattr(a, flag)
         if v is not None and v < 1:
@@ -128,7 +140,12 @@ def parse_axes(items) -> dict:
     return out
 
 
-def check_out(args, run: dict) -> None:
+EXTENSIBLE = ("envs", "methods")  # a resumed grid may add to these; every other setting must match
+
+
+def check_out(args, run: dict) -> dict:
+    """Refuse an ``--out`` that holds another run (or any run, without ``--resume``); returns
+    the run descriptor to record (a resume that adds envs or methods records their union)."""
     marker = args.out / "grid_run.json"
     if args.out.exists() and any(args.out.iterdir()):
         if not marker.exists():
@@ -137,18 +154,20 @@ def check_out(args, run: dict) -> None:
         if not args.resume:
             raise ValueError(f"--out {args.out} already holds a grid search; pass --resume to continue it "
                              "or choose another --out")
-        if old != run:
-            diff = sorted(k for k in set(old) | set(run) if old.get(k) != run.get(k))
+        diff = sorted(k for k in set(old) | set(run) if k not in EXTENSIBLE and old.get(k) != run.get(k))
+        if diff:
             raise ValueError(f"--out {args.out} holds a different grid search (differs in: {', '.join(diff)}); "
                              "choose another --out")
+        return {**run, **{k: old.get(k, []) + [v for v in run[k] if v not in old.get(k, [])] for k in EXTENSIBLE
+                          if k in run}}
+    return run
 
 
 def main(argv=None) -> int:
     try:
         args = parse_args(argv)
         from experiments.runner import grid_runner
-        run = grid_runner.run_descriptor(args)
-        check_out(args, run)
+        run = check_out(args, grid_runner.run_descriptor(args))
         method_grids = [grid_runner.MethodGrid(e, m, args) for e in args.envs for m in args.methods]
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -169,7 +188,7 @@ def main(argv=None) -> int:
     finished = {}
 
     def on_done(mg):
-        res = mg.assemble(device_name())
+        res = mg.assemble()
         grid_runner.write_json(mg.folder / "grid.json", res)
         grid_runner.heat_maps(res, mg.folder)
         grid_runner.update_choices(args.choices, res, args.out)
@@ -178,14 +197,24 @@ def main(argv=None) -> int:
         print(f"  {mg.env}/{mg.method}: chose {c['values']} (task performance {c['task_performance'][0]:.3f} "
               f"± {c['task_performance'][1]:.3f}, {len(c['tied'])} tied)", flush=True)
 
-    grid_runner.run_all(method_grids, args, compiler_options(args.compiler_options), TRACE_LOCK, on_done)
+    left = grid_runner.run_all(method_grids, args, compiler_options(args.compiler_options), TRACE_LOCK, on_done)
     results = []
     for path in sorted(args.out.glob("*/*/grid.json")):
         results.append(json.loads(path.read_text()))
     (args.out / "table.md").write_text(grid_runner.table_markdown(results))
+    if left:
+        print(f"stopped after {time.perf_counter() - t0:.0f} s (--stop-after {args.stop_after:g}): "
+              f"{len(left)} chunks not started ({', '.join(left)}); the finished ones are kept: rerun with "
+              f"--resume for the rest; {args.out / 'table.md'} lists the finished grids", flush=True)
+        return EXIT_STOPPED
     print(f"done in {time.perf_counter() - t0:.0f} s: {args.out / 'table.md'}; choices in {args.choices}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if code == EXIT_STOPPED:  # a compilation abandoned at the deadline is not waited for
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

@@ -76,7 +76,20 @@ def test_one_trace_per_static_combination(finished):
     combos = g["combinations"]
     assert [c["static"] for c in combos] == [{"history_length": 0}, {"history_length": 2}]
     assert [c["timing"]["traces"] for c in combos] == [1, 1]
+    assert [(c["timing"]["compiles"], c["timing"]["compiles_complete"]) for c in combos] == [(1, True), (1, True)]
     assert [(c["points"], c["chunk_points"], c["chunks"]) for c in combos] == [(2, 1, 2), (2, 1, 2)]
+    assert "| pointreach | RND-DAgger | 2 | 2 | " in (finished / "table.md").read_text()
+
+
+def test_every_chunk_records_its_device_and_jax(finished):
+    device = benchmark.device_name()
+    for f in sorted((finished / "pointreach" / "rnd_dagger" / "chunks").glob("*-*.json")):
+        rec = json.loads(f.read_text())
+        assert (rec["device"], rec["jax_version"]) == (device, jax.__version__), f.name
+    g = load(finished)
+    assert (g["device"], g["chunk_devices"], g["chunk_jax_versions"]) == (device, {device: 4}, {jax.__version__: 4})
+    assert f"Chunks ran on: {device}; jax {jax.__version__}." in (finished / "table.md").read_text()
+    assert grid_runner.describe_counts({"gpu: A": 3, "gpu: B": 1}) == "gpu: A (3 chunks); gpu: B (1 chunk)"
 
 
 def test_a_vmapped_point_equals_the_point_run_alone(finished, tmp_path):
@@ -133,8 +146,55 @@ def test_kill_and_resume_gives_the_same_grid(finished, tmp_path, monkeypatch):
     assert len(seen) == 4  # the three missing chunks ran, the finished one did not
     assert grid_runner.strip_timing(load(out)) == grid_runner.strip_timing(load(finished))
     assert [c["timing"]["traces"] for c in load(out)["combinations"]] == [1, 1]
+    # both programs compiled in the killed run (the second while the first ran) and again now
+    assert [c["timing"]["compiles"] for c in load(out)["combinations"]] == [2, 2]
     # a resume with other settings is refused
     assert run(out, "--resume", "--seed", "7") == 2
+
+
+def test_stop_after_starts_no_chunk_that_would_not_finish(finished, tmp_path, monkeypatch, capsys):
+    # once a chunk has run, every chunk "would take" a day: with --stop-after 3600 the first
+    # chunk (no estimate yet) runs, and the other three are left for --resume
+    real = grid_runner.Combination.estimate_s
+    monkeypatch.setattr(grid_runner.Combination, "estimate_s",
+                        lambda self: None if real(self) is None and not any(
+                            c.finished_run_s() for c in self.mg.combinations) else 86400.0)
+    out = tmp_path / "stopped"
+    assert run(out, "--stop-after", "3600") == grid_search.EXIT_STOPPED == 3
+    printed = capsys.readouterr().out
+    assert ("3 chunks not started (pointreach/rnd_dagger/000-001, pointreach/rnd_dagger/001-000, "
+            "pointreach/rnd_dagger/001-001); the finished ones are kept: rerun with --resume") in printed
+    assert len(list((out / "pointreach" / "rnd_dagger" / "chunks").glob("*-*.json"))) == 1
+    assert not (out / "pointreach" / "rnd_dagger" / "grid.json").exists()
+    assert "(no finished grid)" in (out / "table.md").read_text()
+    monkeypatch.setattr(grid_runner.Combination, "estimate_s", real)
+    assert run(out, "--resume", "--stop-after", "3600") == 0
+    assert grid_runner.strip_timing(load(out)) == grid_runner.strip_timing(load(finished))
+
+
+def test_stop_after_that_passes_while_compiling_runs_nothing(tmp_path, capsys):
+    import threading
+    out = tmp_path / "late"
+    assert run(out, "--stop-after", "0.001") == 3
+    assert "4 chunks not started" in capsys.readouterr().out
+    assert not list((out / "pointreach" / "rnd_dagger").glob("chunks/*-*.json"))
+    for t in threading.enumerate():  # the abandoned compilation, before the next test
+        if t is not threading.current_thread() and t.name.startswith("ThreadPoolExecutor"):
+            t.join()
+
+
+def test_a_resume_may_add_envs_and_methods_but_nothing_else(tmp_path):
+    out = tmp_path / "grown"
+    out.mkdir()
+    first = grid_search.parse_args(ARGS + ["--out", str(out)])
+    grid_runner.write_json(out / "grid_run.json", grid_search.check_out(first, grid_runner.run_descriptor(first)))
+    more = grid_search.parse_args(ARGS[:2] + ["--method", "lazy_dagger,rnd_dagger"] + ARGS[4:] +
+                                  ["--out", str(out), "--resume"])
+    merged = grid_search.check_out(more, grid_runner.run_descriptor(more))
+    assert merged["methods"] == ["rnd_dagger", "lazy_dagger"] and merged["envs"] == ["pointreach"]
+    other = grid_search.parse_args(ARGS + ["--out", str(out), "--resume", "--seed", "7"])
+    with pytest.raises(ValueError, match=r"holds a different grid search \(differs in: first_seed\)"):
+        grid_search.check_out(other, grid_runner.run_descriptor(other))
 
 
 @pytest.mark.parametrize("extra, message", [
@@ -145,6 +205,7 @@ def test_kill_and_resume_gives_the_same_grid(finished, tmp_path, monkeypatch):
     (["--axis", "lambda_factor="], "grid axis 'lambda_factor' is empty; allowed: a non-empty list of values"),
     (["--axis", "lambda_factor"], "--axis 'lambda_factor': allowed: NAME=v1,v2,..."),
     (["--seeds", "1"], "--seeds 1: allowed values are integers >= 2"),
+    (["--stop-after", "0"], "--stop-after 0: allowed values are numbers of seconds > 0"),
 ])
 def test_bad_input_exits_2_before_compiling(tmp_path, capsys, extra, message):
     out = tmp_path / "bad"

@@ -16,7 +16,13 @@ does, so that persistent-cache keys stay stable).
 
 Every finished chunk is written at once (``OUT/<env>/<method>/chunks/``): a killed grid,
 rerun with ``--resume``, runs only the chunks it lacks and writes the same ``grid.json``
-(its ``timing`` fields aside). Points that would turn every trigger of their method off
+(its ``timing`` fields aside); each chunk records the device and jax version it ran on, and
+``grid.json`` counts them (a grid resumed on another card says so). With ``--stop-after S``
+no chunk starts that would not finish within S seconds of the start (its length estimated
+from the finished chunks of its combination, else of its method's grid; a chunk without an
+estimate starts): the command then stops with ``EXIT_STOPPED`` and the chunks it did not
+start listed, leaving the rest of a device call's time to other work instead of to a chunk
+that a timeout would kill. Points that would turn every trigger of their method off
 (a factor of 0 under ``zero_factor = "off"``) are not run and are listed under ``skipped``.
 """
 
@@ -109,9 +115,9 @@ class MethodGrid:
     def done(self) -> bool:
         return all(c.done() for c in self.combinations)
 
-    def assemble(self, devices: str) -> dict:
+    def assemble(self) -> dict:
         """``grid.json``: every point's values, per-seed final metrics and curves; the
-        combinations with their traces and times; the choice."""
+        combinations with their traces and times; the devices its chunks ran on; the choice."""
         import jax
         from experiments.benchmark import versions
         from rnd_dagger_jax import grid
@@ -135,7 +141,7 @@ class MethodGrid:
                 "threshold_rows": self.args.threshold_rows, "samples_per_iteration": T,
                 "n_points": len(points), "points": points,
                 "combinations": [c.record() for c in self.combinations],
-                "jax_version": jax.__version__, "versions": versions(), "device": devices}
+                "jax_version": jax.__version__, "versions": versions(), **chunk_provenance(self.combinations)}
         if self.axes is None:
             return base
         perf = np.asarray([p["final"]["task_performance"] for p in points])
@@ -158,6 +164,26 @@ class MethodGrid:
                 "skipped": self.skipped, "choice": choice}
 
 
+def chunk_provenance(combinations) -> dict:
+    """Where a grid's chunks ran: ``chunk_devices`` and ``chunk_jax_versions`` count them, and
+    ``device`` names the device (or lists each with its count when a resumed grid ran on
+    several)."""
+    devices: Dict[str, int] = {}
+    versions_: Dict[str, int] = {}
+    for c in combinations:
+        for j in range(len(c.chunks)):
+            rec = json.loads(c.chunk_path(j).read_text())
+            for d, k in ((devices, rec.get("device", "unrecorded")), (versions_, rec.get("jax_version", "unrecorded"))):
+                d[k] = d.get(k, 0) + 1
+    return {"device": describe_counts(devices), "chunk_devices": devices, "chunk_jax_versions": versions_}
+
+
+def describe_counts(counts: Dict[str, int]) -> str:
+    if len(counts) == 1:
+        return next(iter(counts))
+    return "; ".join(f"{k} ({n} chunk{'s' if n != 1 else ''})" for k, n in sorted(counts.items()))
+
+
 def seed_numbers(args) -> list:
     return list(range(args.seed, args.seed + args.seeds))
 
@@ -174,6 +200,10 @@ class Combination:
         self.chunks: List[List[int]] = []
         self.program_bytes = None  # what the compiled chunk needs per device (None: unknown)
         self.memory_replans = 0
+        # every XLA compilation of this combination's program, over all calls (a resumed run,
+        # a memory replan and a call on a fresh machine each compile again)
+        self.compiles, self.compile_s_total = 0, 0.0
+        self.compiles_complete = True  # False: the meta file predates the count (a lower bound)
 
     def chunk_path(self, j: int) -> pathlib.Path:
         return self.mg.folder / "chunks" / f"{self.index:03d}-{j:03d}.json"
@@ -188,6 +218,8 @@ class Combination:
             self.chunk_points, self.chunks = meta["chunk_points"], meta["chunks"]
             self.compile_s, self.traces = meta.get("compile_s"), meta.get("traces", 0)
             self.program_bytes, self.memory_replans = meta.get("program_bytes"), meta.get("memory_replans", 0)
+            self.compiles, self.compile_s_total = meta.get("compiles", 0), meta.get("compile_s_total", 0.0)
+            self.compiles_complete = meta.get("compiles_complete", "compiles" in meta)
             return
         self.build()
         per_lane = self.lane_bytes()
@@ -209,7 +241,9 @@ class Combination:
                                       "chunk_points": self.chunk_points, "chunks": self.chunks,
                                       "compile_s": self.compile_s, "traces": self.traces,
                                       "program_bytes": self.program_bytes,
-                                      "memory_replans": self.memory_replans})
+                                      "memory_replans": self.memory_replans, "compiles": self.compiles,
+                                      "compile_s_total": self.compile_s_total,
+                                      "compiles_complete": self.compiles_complete})
 
     def done(self) -> bool:
         return bool(self.chunks) and all(self.chunk_path(j).exists() for j in range(len(self.chunks)))
@@ -268,7 +302,10 @@ class Combination:
                 hp0 = sharding.shard_axis(hp0, mesh)
             with lock:
                 traced = fn.trace(hp0, self.keys)
+            t1 = time.perf_counter()
             self.exe = traced.lower().compile(options)
+            self.compiles += 1
+            self.compile_s_total += time.perf_counter() - t1
             self.program_bytes = program_bytes(self.exe)
             have = int(MEMORY_FRACTION * device_memory())
             if self.program_bytes is None:
@@ -321,11 +358,31 @@ class Combination:
                               f"allowed: fewer --seeds, or more --devices")
         return min(max(self.fitting(have) // n_dev * n_dev, n_dev), self.chunk_points - n_dev)
 
-    def run(self) -> None:
+    def finished_run_s(self) -> List[float]:
+        return [json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks))
+                if self.chunk_path(j).exists()]
+
+    def estimate_s(self) -> Optional[float]:
+        """How long a chunk of this combination runs: its longest finished chunk, else the
+        longest of its method's grid (None: nothing has run yet)."""
+        own = self.finished_run_s()
+        if own:
+            return max(own)
+        other = [t for c in self.mg.combinations if c is not self and c.chunks for t in c.finished_run_s()]
+        return max(other) if other else None
+
+    def run(self, device: str, deadline: Optional[float] = None) -> List[int]:
+        """Run the chunks that lack a file; returns those not started because the deadline
+        (``time.monotonic()`` seconds) would have come first."""
         import jax
         from rnd_dagger_jax import sharding
+        left_out = []
         for j in range(len(self.chunks)):
             if self.chunk_path(j).exists():
+                continue
+            est = self.estimate_s()
+            if deadline is not None and est is not None and time.monotonic() + est > deadline:
+                left_out.append(j)
                 continue
             hp = self.chunk_hp(j)
             if self.mesh is not None:
@@ -340,15 +397,19 @@ class Combination:
                 v = np.asarray(getattr(m, f))[:n]  # [points, seeds, K+1]
                 v = np.moveaxis(v, 2, 1)  # [points, K+1, seeds]
                 curves[f] = v.astype(float).tolist() if f == "task_performance" else v.astype(int).tolist()
-            write_json(self.chunk_path(j), {"points": self.chunks[j], "curves": curves, "run_s": run_s})
+            write_json(self.chunk_path(j), {"points": self.chunks[j], "curves": curves, "run_s": run_s,
+                                            "device": device, "jax_version": jax.__version__})
             if after_chunk is not None:
                 after_chunk(self.name)
+        return left_out
 
     def record(self) -> dict:
         run_s = sum(json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks)))
         return {"index": self.index, "static": self.static, "points": len(self.point_ids),
                 "chunk_points": self.chunk_points, "chunks": len(self.chunks),
                 "timing": {"traces": self.traces, "compile_s": self.compile_s, "run_s": run_s,
+                           "compiles": self.compiles, "compile_s_total": self.compile_s_total,
+                           "compiles_complete": self.compiles_complete,
                            "program_bytes": self.program_bytes, "memory_replans": self.memory_replans}}
 
 
@@ -393,14 +454,17 @@ def device_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[MethodGrid], None]) -> None:
+def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[MethodGrid], None]) -> List[str]:
     """Plan, compile (in ``args.compile_workers`` threads) and run every combination that
     lacks a chunk, earliest first among those compiled; ``on_done`` for each method's grid
-    once all its chunks exist."""
+    once all its chunks exist. Returns the chunks left for a later ``--resume`` because
+    ``args.deadline`` (``time.monotonic()`` seconds; None: none) would have come first,
+    as ``<env>/<method>/<combination>-<chunk>`` (empty: the grid is finished)."""
     import jax
     from rnd_dagger_jax import sharding
     n_dev = args.devices or 1
     mesh = sharding.make_mesh(n_dev) if n_dev > 1 else None
+    deadline = getattr(args, "deadline", None)
     for mg in grids_:
         for c in mg.combinations:
             c.plan(args.max_lanes, n_dev)
@@ -409,23 +473,42 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
         if mg.done():
             on_done(mg)
     if not todo:
-        return
+        return []
+    left: List[str] = []
     workers = args.compile_workers or (1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1))
-    with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(c.compile, mesh, options, lock): c for c in todo}
-        pending = set(futures)
-        try:
-            while pending:
-                ready, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
-                fut = min(ready, key=lambda f: todo.index(futures[f]))
-                pending.remove(fut)
-                c = fut.result()
-                c.run()
-                if c.mg.done():
-                    on_done(c.mg)
-        finally:
-            for f in pending:
-                f.cancel()
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers)
+    futures = {pool.submit(c.compile, mesh, options, lock): c for c in todo}
+    pending = set(futures)
+    try:
+        while pending:
+            timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready, _ = concurrent.futures.wait(pending, timeout=timeout,
+                                               return_when=concurrent.futures.FIRST_COMPLETED)
+            if not ready:  # the deadline came while these were still compiling
+                break
+            fut = min(ready, key=lambda f: todo.index(futures[f]))
+            pending.remove(fut)
+            c = fut.result()
+            if deadline is not None and time.monotonic() >= deadline:
+                left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
+                continue
+            left += [f"{c.name}-{j:03d}" for j in c.run(device_label(), deadline)]
+            if c.mg.done():
+                on_done(c.mg)
+    finally:
+        for f in pending:
+            f.cancel()
+        # a compilation still running when the deadline came is abandoned, not waited for
+        pool.shutdown(wait=deadline is None, cancel_futures=True)
+    for f in pending:
+        c = futures[f]
+        left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
+    return left
+
+
+def device_label() -> str:
+    from experiments.benchmark import device_name
+    return device_name()
 
 
 def table_markdown(results: List[dict]) -> str:
@@ -448,17 +531,33 @@ def table_markdown(results: List[dict]) -> str:
                      f"{fmt(c['values'])} | {fmt(c['table4'])} | {c['task_performance'][0]:.3f} ± "
                      f"{c['task_performance'][1]:.3f} | {c['context_switches']:.0f} | "
                      f"{c['total_expert_time']:.0f} | {len(c['tied'])} | {'yes' if c['quotas_filled'] else 'no'} |")
-    lines += ["", "| env | method | combinations | traces | compile s | run s | sessions | sessions/s |",
-              "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines += ["", "| env | method | combinations | traces | compile s | compilations (s) | run s | sessions | "
+              "sessions/s |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results:
         t = [c["timing"] for c in r["combinations"]]
         run_s = sum(x["run_s"] for x in t)
         sessions = r["n_points"] * len(r["seed_numbers"])
         comp = sum(x["compile_s"] or 0.0 for x in t)
+        n_comp = sum(x.get("compiles", 0) for x in t)
+        comp_all = sum(x.get("compile_s_total", 0.0) for x in t)
+        known = all(x.get("compiles_complete", False) for x in t)
+        n_comp = (f"{n_comp} ({comp_all:.0f})" if known else f">= {n_comp} ({comp_all:.0f})" if n_comp
+                  else "not recorded")
         lines.append(f"| {r['env']} | {presets.METHOD_NAMES[r['method']]} | {len(t)} | "
-                     f"{sum(x['traces'] for x in t)} | {comp:.0f} | {run_s:.0f} | {sessions} | "
-                     f"{sessions / max(run_s, 1e-9):.2f} |")
-    lines += ["", f"Device: {r0['device']}; jax {r0['jax_version']}.", ""]
+                     f"{sum(x['traces'] for x in t)} | {comp:.0f} | {n_comp} | {run_s:.0f} | "
+                     f"{sessions} | {sessions / max(run_s, 1e-9):.2f} |")
+    devices: Dict[str, int] = {}
+    versions_: Dict[str, int] = {}
+    for r in results:
+        for src, dst in ((r.get("chunk_devices", {r["device"]: 1}), devices),
+                         (r.get("chunk_jax_versions", {r["jax_version"]: 1}), versions_)):
+            for k, n in src.items():
+                dst[k] = dst.get(k, 0) + n
+    lines += ["", "Compile s: the last call's compilation of each program (its memory replans included); "
+              "compilations: every XLA compilation over all calls, with their seconds added up (>=: "
+              "a program planned before this count was kept counts only its later ones); "
+              "run s: the finished chunks' (a chunk a call's timeout killed is not counted).", "",
+              f"Chunks ran on: {describe_counts(devices)}; jax {describe_counts(versions_)}.", ""]
     return "\n".join(lines)
 
 
