@@ -11,7 +11,8 @@ values (sizes, history, N) run together x seeds in one compiled program, in chun
 the device (``experiments/runner/grid_runner.py``); each finished chunk is kept, so ``--resume``
 continues a killed grid, across calls. Selection (``rnd_dagger_jax.grid.select``): the best
 mean final task performance (the paper's criterion) among points that filled every quota,
-ties within one standard error broken by the lower total expert time, on seeds the
+ties within one standard error broken by the lower total expert time (then by the better
+performance), on seeds the
 benchmark does not report (``--seed``, default 1000).
 
 Output: ``OUT/<env>/<method>/grid.json`` (every point: values, per-seed final metrics and

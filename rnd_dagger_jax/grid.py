@@ -7,7 +7,8 @@ product of the axes, in axis order), ``by_static`` groups them into programs,
 ``stack`` turns one program's points into one batched ``HyperParams``, and ``points_run``
 is the batched session (points x seeds) that a program compiles once and reuses for every
 chunk of its points. ``select`` is the choice rule: the best final task performance, ties
-within one standard error broken by the lower total expert time.
+within one standard error broken by the lower total expert time, then by the better
+performance.
 """
 
 from __future__ import annotations
@@ -97,8 +98,9 @@ def select(perf: np.ndarray, expert_time: np.ndarray, full_quota: Optional[np.nd
     ``[P]`` whether every round of every seed collected its T labels. Among the points with
     finite values (and full quotas, unless none has them), take the best mean performance;
     the points whose mean is within one standard error (std / sqrt(S), ddof 1) of it are
-    tied, and the one of them with the lowest mean total expert time is chosen (the first
-    in grid order on a further tie)."""
+    tied, and the one of them with the lowest mean total expert time is chosen; among tied
+    points of equal expert time (under full quotas every DAgger and RND-DAgger point has
+    K x T), the best mean performance; then the first in grid order."""
     perf, expert_time = np.asarray(perf, float), np.asarray(expert_time, float)
     if perf.ndim != 2 or perf.shape != expert_time.shape:
         raise ValueError(f"grid.select: perf {perf.shape} and expert_time {expert_time.shape} must be [P, S]")
@@ -113,7 +115,8 @@ def select(perf: np.ndarray, expert_time: np.ndarray, full_quota: Optional[np.nd
     best = int(np.argmax(np.where(ok, mean, -np.inf)))
     tied = np.flatnonzero(ok & (mean >= mean[best] - se[best]))
     time_ = expert_time.mean(axis=1)
-    index = int(tied[np.argmin(time_[tied])])  # argmin takes the first of equal times
+    cheapest = tied[time_[tied] == time_[tied].min()]
+    index = int(cheapest[np.argmax(mean[cheapest])])  # argmax takes the first of equal means
     return Choice(index, tuple(int(i) for i in tied), int(ok.sum()), quotas_filled)
 
 

@@ -71,6 +71,22 @@ def test_the_choice_follows_the_rule_on_the_recorded_values(finished):
     assert g["choice"]["point"] == grid.select(perf, time_).index
 
 
+def test_ties_go_to_the_lower_expert_time_then_to_the_better_performance():
+    # point 1 is the best (0.95 ± 0.005); points 0 and 2 are within its standard error
+    perf = np.array([[0.94, 0.95], [0.945, 0.955], [0.948, 0.949], [0.5, 0.6]])
+    # equal expert times (full quotas of a DAgger-like method): the best of the tied
+    same = np.full((4, 2), 20000.0)
+    c = grid.select(perf, same)
+    assert (c.index, c.tied) == (1, (0, 1, 2))
+    # a cheaper tied point wins over a better one
+    cheaper = same.copy()
+    cheaper[2] = 15000.0
+    assert grid.select(perf, cheaper).index == 2
+    # two tied points of equal, lowest time: the better of them, not the first
+    cheaper[0] = 15000.0
+    assert grid.select(perf, cheaper).index == 2
+
+
 def test_one_trace_per_static_combination(finished):
     g = load(finished)
     combos = g["combinations"]

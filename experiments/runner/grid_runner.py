@@ -120,7 +120,6 @@ class MethodGrid:
         combinations with their traces and times; the devices its chunks ran on; the choice."""
         import jax
         from experiments.benchmark import versions
-        from rnd_dagger_jax import grid
         curves = {}
         for c in self.combinations:
             for j in range(len(c.chunks)):
@@ -144,24 +143,31 @@ class MethodGrid:
                 "jax_version": jax.__version__, "versions": versions(), **chunk_provenance(self.combinations)}
         if self.axes is None:
             return base
-        perf = np.asarray([p["final"]["task_performance"] for p in points])
-        time_ = np.asarray([p["final"]["total_expert_time"] for p in points])
-        full = np.asarray([p["short_rounds"] == 0 for p in points])
-        ch = grid.select(perf, time_, full)
-        chosen = points[ch.index]
-        mean, std = perf.mean(axis=1), perf.std(axis=1)
-        choice = {"point": ch.index, "values": chosen["values"], "tied": list(ch.tied),
-                  "eligible": ch.eligible, "quotas_filled": ch.quotas_filled,
-                  "task_performance": [float(mean[ch.index]), float(std[ch.index])],
-                  "context_switches": float(np.mean(chosen["final"]["context_switches"])),
-                  "total_expert_time": float(np.mean(chosen["final"]["total_expert_time"])),
-                  "table4": {k: _plain(v) for k, v in {**self.base_static, **self.base_dynamic}.items()
-                             if k in self.axes},
-                  "rule": "best mean final task performance among points with finite values and "
-                          "full quotas (all points when none has them); ties within one standard "
-                          "error of the best broken by the lower mean total expert time"}
+        table4 = {k: _plain(v) for k, v in {**self.base_static, **self.base_dynamic}.items() if k in self.axes}
+        choice = choice_of(points, table4)
         return {**base, "choice_key": self.choice_key, "grid": self.args.grid, "axes": self.axes,
                 "skipped": self.skipped, "choice": choice}
+
+
+def choice_of(points: List[dict], table4: dict) -> dict:
+    """``grid.json``'s ``choice`` from its ``points`` (``grid.select`` on their final values)."""
+    from rnd_dagger_jax import grid
+    perf = np.asarray([p["final"]["task_performance"] for p in points])
+    time_ = np.asarray([p["final"]["total_expert_time"] for p in points])
+    full = np.asarray([p["short_rounds"] == 0 for p in points])
+    ch = grid.select(perf, time_, full)
+    chosen = points[ch.index]
+    mean, std = perf.mean(axis=1), perf.std(axis=1)
+    return {"point": ch.index, "values": chosen["values"], "tied": list(ch.tied),
+            "eligible": ch.eligible, "quotas_filled": ch.quotas_filled,
+            "task_performance": [float(mean[ch.index]), float(std[ch.index])],
+            "context_switches": float(np.mean(chosen["final"]["context_switches"])),
+            "total_expert_time": float(np.mean(chosen["final"]["total_expert_time"])),
+            "table4": table4,
+            "rule": "best mean final task performance among points with finite values and "
+                    "full quotas (all points when none has them); ties within one standard "
+                    "error of the best broken by the lower mean total expert time, then by "
+                    "the better mean performance"}
 
 
 def chunk_provenance(combinations) -> dict:
@@ -520,7 +526,7 @@ def table_markdown(results: List[dict]) -> str:
     lines = [f"# Grid search ({r0['grid']} grid, {r0['preset']} preset, selection seeds "
              f"{seeds[0]}-{seeds[-1]}, zero factors {r0['zero_factors']}, threshold rows {r0['threshold_rows']})",
              "", "Chosen by the best mean final task performance; ties within one standard error "
-             "broken by the lower total expert time; points with a short round only when no "
+             "broken by the lower total expert time, then by the better performance; points with a short round only when no "
              "point filled every quota.", "",
              "| env | method | points (skipped) | chosen | Table 4 | task performance | switches | "
              "total expert time | tied | full quotas |", "|---|---|---:|---|---|---:|---:|---:|---:|---|"]
