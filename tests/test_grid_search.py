@@ -173,7 +173,7 @@ def test_stop_after_starts_no_chunk_that_would_not_finish(finished, tmp_path, mo
     # chunk (no estimate yet) runs, and the other three are left for --resume
     real = grid_runner.Combination.estimate_s
     monkeypatch.setattr(grid_runner.Combination, "estimate_s",
-                        lambda self: None if real(self) is None and not any(
+                        lambda self, *peers: None if real(self) is None and not any(
                             c.finished_run_s() for c in self.mg.combinations) else 86400.0)
     out = tmp_path / "stopped"
     assert run(out, "--stop-after", "3600") == grid_search.EXIT_STOPPED == 3
@@ -314,3 +314,23 @@ def test_a_chunk_far_below_the_device_grows_once_within_max_lanes(finished, tmp_
         for f in ("dataset_size", "context_switches", "total_expert_time"):
             assert a["curves"][f] == b["curves"][f], f
         np.testing.assert_allclose(a["curves"]["task_performance"], b["curves"]["task_performance"], atol=1e-6)
+
+
+def test_a_chunk_is_estimated_from_its_combination_then_its_method_then_its_env(finished, tmp_path):
+    def grid_of(method):
+        args = grid_search.parse_args(["--env", "pointreach", "--method", method, "--grid", "small", "--preset",
+                                       "tiny", "--seeds", "2", "--out", str(finished),
+                                       "--choices", str(tmp_path / "c.json")])
+        mg = grid_runner.MethodGrid("pointreach", method, args)
+        for c in mg.combinations:
+            if c.meta_path().exists():
+                c.plan(2, 1)  # the finished run's split, from its meta files
+        return mg
+    rnd = grid_of("rnd_dagger")
+    times = [c.finished_run_s() for c in rnd.combinations]
+    assert [len(t) for t in times] == [2, 2] and all(x > 0 for t in times for x in t)
+    assert rnd.combinations[0].estimate_s() == max(times[0])
+    lazy = grid_of("lazy_dagger").combinations[0]  # never run: no chunk of its own method
+    lazy.chunks = [lazy.point_ids]
+    assert lazy.estimate_s() is None
+    assert lazy.estimate_s(rnd.combinations) == min(min(t) for t in times)

@@ -19,8 +19,8 @@ rerun with ``--resume``, runs only the chunks it lacks and writes the same ``gri
 (its ``timing`` fields aside); each chunk records the device and jax version it ran on, and
 ``grid.json`` counts them (a grid resumed on another card says so). With ``--stop-after S``
 no chunk starts that would not finish within S seconds of the start (its length estimated
-from the finished chunks of its combination, else of its method's grid; a chunk without an
-estimate starts): the command then stops with ``EXIT_STOPPED`` and the chunks it did not
+from the finished chunks of its combination, else of its method's grid, else the shortest
+of its env's; a chunk without an estimate starts): the command then stops with ``EXIT_STOPPED`` and the chunks it did not
 start listed, leaving the rest of a device call's time to other work instead of to a chunk
 that a timeout would kill. Points that would turn every trigger of their method off
 (a factor of 0 under ``zero_factor = "off"``) are not run and are listed under ``skipped``.
@@ -368,25 +368,30 @@ class Combination:
         return [json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks))
                 if self.chunk_path(j).exists()]
 
-    def estimate_s(self) -> Optional[float]:
+    def estimate_s(self, env_peers: List["Combination"] = ()) -> Optional[float]:
         """How long a chunk of this combination runs: its longest finished chunk, else the
-        longest of its method's grid (None: nothing has run yet)."""
+        longest of its method's grid, else the shortest of its env's other grids
+        (``env_peers``: a chunk that even that would not fit is not started); None when
+        nothing has run yet."""
         own = self.finished_run_s()
         if own:
             return max(own)
-        other = [t for c in self.mg.combinations if c is not self and c.chunks for t in c.finished_run_s()]
-        return max(other) if other else None
+        method = [t for c in self.mg.combinations if c is not self and c.chunks for t in c.finished_run_s()]
+        if method:
+            return max(method)
+        env = [t for c in env_peers if c.mg.env == self.mg.env and c.chunks for t in c.finished_run_s()]
+        return min(env) if env else None
 
-    def run(self, device: str, deadline: Optional[float] = None) -> List[int]:
+    def run(self, device: str, deadline: Optional[float] = None, env_peers: List["Combination"] = ()) -> List[int]:
         """Run the chunks that lack a file; returns those not started because the deadline
-        (``time.monotonic()`` seconds) would have come first."""
+        (``time.monotonic()`` seconds) would have come first (``estimate_s``)."""
         import jax
         from rnd_dagger_jax import sharding
         left_out = []
         for j in range(len(self.chunks)):
             if self.chunk_path(j).exists():
                 continue
-            est = self.estimate_s()
+            est = self.estimate_s(env_peers)
             if deadline is not None and est is not None and time.monotonic() + est > deadline:
                 left_out.append(j)
                 continue
@@ -474,7 +479,8 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
     for mg in grids_:
         for c in mg.combinations:
             c.plan(args.max_lanes, n_dev)
-    todo = [c for mg in grids_ for c in mg.combinations if not c.done()]
+    every = [c for mg in grids_ for c in mg.combinations]
+    todo = [c for c in every if not c.done()]
     for mg in grids_:
         if mg.done():
             on_done(mg)
@@ -498,7 +504,7 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
             if deadline is not None and time.monotonic() >= deadline:
                 left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
                 continue
-            left += [f"{c.name}-{j:03d}" for j in c.run(device_label(), deadline)]
+            left += [f"{c.name}-{j:03d}" for j in c.run(device_label(), deadline, every)]
             if c.mg.done():
                 on_done(c.mg)
     finally:

@@ -3,7 +3,7 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
-        [--compile-workers N] [--run] [--json PATH]
+        [--compile-workers N] [--run] [--json PATH] [--without-evaluation]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -13,6 +13,10 @@ cold. The benchmark's compiler options (``--compiler-options``) and
 process per setting; ``experiments/device/compile_flags.sh`` on a GPU). Nothing runs unless
 ``--run``: then each program's ``init`` and one ``iterate`` are timed (wall and process CPU
 seconds), so that an option's cost at run time is measured with its saving at compile time.
+``--without-evaluation`` compiles the same programs with the policy evaluation
+(``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant: the
+difference to a run without it is what evaluation adds to each executable's compile (a
+measurement only: such programs report no task performance, and nothing is run).
 """
 
 from __future__ import annotations
@@ -28,11 +32,30 @@ import time
 
 def main(argv=None) -> int:
     from experiments import benchmark
-    from experiments.runner import presets
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    json_out, run_them = None, "--run" in argv
-    argv = [a for a in argv if a != "--run"]
+    run_them, no_eval = "--run" in argv, "--without-evaluation" in argv
+    argv = [a for a in argv if a not in ("--run", "--without-evaluation")]
+    if no_eval and run_them:
+        print("error: --without-evaluation compiles programs that must not run; drop --run", file=sys.stderr)
+        return benchmark.EXIT_BAD_INPUT
+    if no_eval:
+        import jax.numpy as jnp
+        from rnd_dagger_jax.rollout import Rollout
+        real = Rollout.evaluate_counted
+        Rollout.evaluate_counted = lambda self, act_fn, key: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
+        try:
+            return measure(argv, False, no_eval)
+        finally:
+            Rollout.evaluate_counted = real
+    return measure(argv, run_them, no_eval)
+
+
+def measure(argv, run_them: bool, no_eval: bool) -> int:
+    from experiments import benchmark
+    from experiments.runner import presets
+
+    json_out = None
     if "--json" in argv:
         i = argv.index("--json")
         json_out = pathlib.Path(argv[i + 1])
@@ -56,7 +79,7 @@ def main(argv=None) -> int:
     out = {"device": benchmark.device_name(), "versions": benchmark.versions(),
            "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "compiler_options": benchmark.compiler_options(args.compiler_options),
-           "preset": args.preset, "seeds": args.seeds,
+           "preset": args.preset, "seeds": args.seeds, "without_evaluation": no_eval,
            "programs_grouping": args.programs, "compile_workers": args.compile_workers or 1,
            "build_s": built, "wall_s": time.perf_counter() - t0,
            "programs": [{"env": p.env_name, "methods": p.methods, "compile_s": p.compile_s,
