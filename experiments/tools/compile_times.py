@@ -3,7 +3,7 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
-        [--compile-workers N] [--run] [--json PATH] [--without-evaluation]
+        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -13,10 +13,12 @@ cold. The benchmark's compiler options (``--compiler-options``) and
 process per setting; ``experiments/device/compile_flags.sh`` on a GPU). Nothing runs unless
 ``--run``: then each program's ``init`` and one ``iterate`` are timed (wall and process CPU
 seconds), so that an option's cost at run time is measured with its saving at compile time.
-``--without-evaluation`` compiles the same programs with the policy evaluation
-(``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant: the
-difference to a run without it is what evaluation adds to each executable's compile (a
-measurement only: such programs report no task performance, and nothing is run).
+``--without evaluation`` compiles the same programs with the policy evaluation
+(``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant;
+``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
+HalfCheetah) replaced by a cheap function of the action (resets stay). The difference to a
+run without the flag is what that part adds to each executable's compile (a measurement
+only: such programs compute nothing meaningful, and nothing is run).
 """
 
 from __future__ import annotations
@@ -34,24 +36,46 @@ def main(argv=None) -> int:
     from experiments import benchmark
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    run_them, no_eval = "--run" in argv, "--without-evaluation" in argv
-    argv = [a for a in argv if a not in ("--run", "--without-evaluation")]
-    if no_eval and run_them:
-        print("error: --without-evaluation compiles programs that must not run; drop --run", file=sys.stderr)
-        return benchmark.EXIT_BAD_INPUT
-    if no_eval:
-        import jax.numpy as jnp
-        from rnd_dagger_jax.rollout import Rollout
-        real = Rollout.evaluate_counted
-        Rollout.evaluate_counted = lambda self, act_fn, key: (jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32))
-        try:
-            return measure(argv, False, no_eval)
-        finally:
-            Rollout.evaluate_counted = real
-    return measure(argv, run_them, no_eval)
+    run_them = "--run" in argv
+    argv = [a for a in argv if a != "--run"]
+    without = None
+    if "--without" in argv:
+        i = argv.index("--without")
+        without = argv[i + 1] if i + 1 < len(argv) else None
+        del argv[i:i + 2]
+        if without not in STUBS:
+            print(f"error: --without {without}: allowed: {', '.join(STUBS)}", file=sys.stderr)
+            return benchmark.EXIT_BAD_INPUT
+        if run_them:
+            print(f"error: --without {without} compiles programs that must not run; drop --run", file=sys.stderr)
+            return benchmark.EXIT_BAD_INPUT
+    if without is None:
+        return measure(argv, run_them, None)
+    from rnd_dagger_jax.rollout import Rollout
+    name, stub = STUBS[without]
+    real = getattr(Rollout, name)
+    setattr(Rollout, name, stub)
+    try:
+        return measure(argv, False, without)
+    finally:
+        setattr(Rollout, name, real)
 
 
-def measure(argv, run_them: bool, no_eval: bool) -> int:
+def _no_evaluation(self, act_fn, key):
+    import jax.numpy as jnp
+    return jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
+
+
+def _no_env_step(self, state, action):
+    import jax.numpy as jnp
+    return state.replace(obs=state.obs + 1e-3 * jnp.mean(action, axis=-1, keepdims=True))
+
+
+# --without NAME: the Rollout method replaced, and by what
+STUBS = {"evaluation": ("evaluate_counted", _no_evaluation), "env-step": ("step_batch", _no_env_step)}
+
+
+def measure(argv, run_them: bool, without) -> int:
     from experiments import benchmark
     from experiments.runner import presets
 
@@ -79,7 +103,7 @@ def measure(argv, run_them: bool, no_eval: bool) -> int:
     out = {"device": benchmark.device_name(), "versions": benchmark.versions(),
            "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "compiler_options": benchmark.compiler_options(args.compiler_options),
-           "preset": args.preset, "seeds": args.seeds, "without_evaluation": no_eval,
+           "preset": args.preset, "seeds": args.seeds, "without": without,
            "programs_grouping": args.programs, "compile_workers": args.compile_workers or 1,
            "build_s": built, "wall_s": time.perf_counter() - t0,
            "programs": [{"env": p.env_name, "methods": p.methods, "compile_s": p.compile_s,
