@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import time
@@ -37,8 +36,9 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from experiments.runner.grid_runner import EXIT_STOPPED  # 3: --stop-after came first
+
 EXIT_BAD_INPUT = 2
-EXIT_STOPPED = 3
 
 # The paper's Table 5 (HalfCheetah) and Table 3 rows: (task performance, context switches)
 PAPER = {
@@ -74,9 +74,8 @@ def parse_args(argv=None):
     p.add_argument("--stop-after", type=float, default=None)
     started = time.monotonic()
     a = p.parse_args(argv)
-    if a.stop_after is not None and not a.stop_after > 0:
-        raise ValueError(f"--stop-after {a.stop_after:g}: allowed values are numbers of seconds > 0")
-    a.deadline = None if a.stop_after is None else started + a.stop_after
+    from experiments.runner.grid_runner import deadline_of
+    a.deadline = deadline_of(a.stop_after, started)
     a.envs = [e for e in a.env.split(",") if e]
     if not a.envs:
         raise ValueError("--env needs at least one name")
@@ -229,9 +228,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    if code == EXIT_STOPPED:  # a compilation abandoned at the deadline is not waited for
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    from experiments.runner.grid_runner import exit_process
+    exit_process(main())

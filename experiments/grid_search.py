@@ -31,14 +31,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
 import sys
 import threading
 import time
 
+from experiments.runner.grid_runner import EXIT_STOPPED  # 3: --stop-after came first
+
 EXIT_BAD_INPUT = 2
-EXIT_STOPPED = 3  # --stop-after came first: finished chunks are kept, resume for the rest
 DEFAULT_CHOICES = pathlib.Path(__file__).parent / "grid_choices.json"
 
 
@@ -95,9 +95,8 @@ def parse_args(argv=None):
     from experiments.benchmark import COMPILER_CHOICES
     if a.compiler_options not in COMPILER_CHOICES:
         raise ValueError(f"--compiler-options {a.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
-    if a.stop_after is not None and not a.stop_after > 0:
-        raise ValueError(f"--stop-after {a.stop_after:g}: allowed values are numbers of seconds > 0")
-    a.deadline = None if a.stop_after is None else started + a.stop_after
+    from experiments.runner.grid_runner import deadline_of
+    a.deadline = deadline_of(a.stop_after, started)
     for flag in ("max_lanes", "compile_workers", "devices"):
         v = getattr(a, flag)
         if v is not None and v < 1:
@@ -213,9 +212,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    if code == EXIT_STOPPED:  # a compilation abandoned at the deadline is not waited for
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    sys.exit(code)
+    from experiments.runner.grid_runner import exit_process
+    exit_process(main())

@@ -51,6 +51,7 @@ MEMORY_FRACTION = 0.8
 # after another), so fewer, wider chunks finish sooner. Not on a CPU, which pays per lane.
 MEMORY_GROW_BELOW = 0.5
 GROW_ON_CPU = False  # the tests turn it on
+EXIT_STOPPED = 3  # --stop-after came first: finished chunks are kept, resume for the rest
 # a hook the tests use to interrupt a run after a chunk (None: never)
 after_chunk: Optional[Callable[[str], None]] = None
 
@@ -516,6 +517,26 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
         c = futures[f]
         left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
     return left
+
+
+def deadline_of(stop_after: Optional[float], started: float) -> Optional[float]:
+    """``--stop-after``'s deadline in ``time.monotonic()`` seconds (None: no limit)."""
+    if stop_after is None:
+        return None
+    if not stop_after > 0:
+        raise ValueError(f"--stop-after {stop_after:g}: allowed values are numbers of seconds > 0")
+    return started + stop_after
+
+
+def exit_process(code: int) -> None:
+    """Leave a grid-like command with ``code``; a stopped one (``EXIT_STOPPED``) without
+    waiting for a compilation abandoned at its deadline (``os._exit``, streams flushed)."""
+    import sys
+    if code == EXIT_STOPPED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
 
 
 def device_label() -> str:
