@@ -9,7 +9,7 @@
 # $OUT/<name>.tgz, as the device returns at most 8 files. BUDGET_S (default 570) bounds the
 # whole call: a run still going at the deadline is stopped, and what it finished comes back.
 # At the end the persistent compilation cache (.xla_cache) comes back as $OUT/xla_cache.tgz
-# when under 40 MB (experiments/device/common.sh): extract it here and carry .xla_cache next
+# when under 30 MB (experiments/device/common.sh): extract it here and carry .xla_cache next
 # time for a warm-cache run.
 # Merge them here with: python -m experiments.report results/gpu-* --out results/paper-<card>
 set -o pipefail
