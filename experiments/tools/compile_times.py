@@ -3,7 +3,7 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
-        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step]
+        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step|bc-fit|rnd-fit]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -16,7 +16,9 @@ seconds), so that an option's cost at run time is measured with its saving at co
 ``--without evaluation`` compiles the same programs with the policy evaluation
 (``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant;
 ``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
-HalfCheetah) replaced by a cheap function of the action (resets stay). The difference to a
+HalfCheetah) replaced by a cheap function of the action (resets stay); ``--without bc-fit``
+and ``--without rnd-fit`` with the policy's and the RND predictor's SGD loops
+(``bc.train``, ``rnd.train``) returning their input state. The difference to a
 run without the flag is what that part adds to each executable's compile (a measurement
 only: such programs compute nothing meaningful, and nothing is run).
 """
@@ -51,14 +53,13 @@ def main(argv=None) -> int:
             return benchmark.EXIT_BAD_INPUT
     if without is None:
         return measure(argv, run_them, None)
-    from rnd_dagger_jax.rollout import Rollout
-    name, stub = STUBS[without]
-    real = getattr(Rollout, name)
-    setattr(Rollout, name, stub)
+    owner, name, stub = STUBS[without]
+    real = getattr(owner(), name)
+    setattr(owner(), name, stub)
     try:
         return measure(argv, False, without)
     finally:
-        setattr(Rollout, name, real)
+        setattr(owner(), name, real)
 
 
 def _no_evaluation(self, act_fn, key):
@@ -71,8 +72,32 @@ def _no_env_step(self, state, action):
     return state.replace(obs=state.obs + 1e-3 * jnp.mean(action, axis=-1, keepdims=True))
 
 
-# --without NAME: the Rollout method replaced, and by what
-STUBS = {"evaluation": ("evaluate_counted", _no_evaluation), "env-step": ("step_batch", _no_env_step)}
+def _no_bc_fit(net, space, state, *args, **kwargs):
+    import jax
+    import jax.numpy as jnp
+    return state, jnp.zeros((jax.tree.leaves(state.params)[0].shape[0],), jnp.float32)
+
+
+def _no_rnd_fit(target_net, predictor_net, state, *args, **kwargs):
+    import jax.numpy as jnp
+    return state, jnp.zeros((), jnp.float32)
+
+
+def _rollout():
+    from rnd_dagger_jax.rollout import Rollout
+    return Rollout
+
+
+def _module(name):
+    import importlib
+    return lambda: importlib.import_module(f"rnd_dagger_jax.{name}")
+
+
+# --without NAME: what is replaced (its owner, attribute) and by what
+STUBS = {"evaluation": (_rollout, "evaluate_counted", _no_evaluation),
+         "env-step": (_rollout, "step_batch", _no_env_step),
+         "bc-fit": (_module("bc"), "train", _no_bc_fit),
+         "rnd-fit": (_module("rnd"), "train", _no_rnd_fit)}
 
 
 def measure(argv, run_them: bool, without) -> int:
