@@ -334,3 +334,24 @@ def test_a_chunk_is_estimated_from_its_combination_then_its_method_then_its_env(
     lazy.chunks = [lazy.point_ids]
     assert lazy.estimate_s() is None
     assert lazy.estimate_s(rnd.combinations) == min(min(t) for t in times)
+
+
+def test_a_planned_split_that_has_not_run_follows_a_lower_max_lanes(tmp_path, capsys):
+    def planned(lanes):
+        args = grid_search.parse_args(ARGS + ["--out", str(tmp_path / "p"), "--max-lanes", str(lanes)])
+        c = grid_runner.MethodGrid("pointreach", "rnd_dagger", args).combinations[0]
+        c.plan(args.max_lanes, 1)
+        return c
+    assert planned(4).chunk_points == 2  # 2 points x 2 seeds a chunk
+    assert planned(8).chunk_points == 2  # a higher limit keeps the split
+    c = planned(2)
+    assert c.chunk_points == 1 and len(c.chunks) == 2
+    assert ("pointreach/rnd_dagger/000: planned 2 points x 2 seeds a chunk, more than --max-lanes 2 a device; "
+            "none has run: planned again") in capsys.readouterr().out
+    # once a chunk has run, the split stays
+    grid_runner.write_json(c.chunk_path(0), {"points": c.chunks[0], "curves": {}, "run_s": 1.0})
+    assert planned(1).chunk_points == 1
+    c.chunk_path(0).unlink()
+    c.split(2, 1)
+    grid_runner.write_json(c.chunk_path(0), {"points": c.chunks[0], "curves": {}, "run_s": 1.0})
+    assert planned(2).chunk_points == 2

@@ -219,7 +219,10 @@ class Combination:
         return self.mg.folder / "chunks" / f"{self.index:03d}.json"
 
     def plan(self, max_lanes: int, n_devices: int) -> None:
-        """Split the points into chunks (from the meta file when resuming: the same split)."""
+        """Split the points into chunks (from the meta file when resuming: the same split,
+        unless none of its chunks has run and it holds more than ``max_lanes`` lanes a
+        device, when it is split again)."""
+        seeds = self.mg.args.seeds
         if self.meta_path().exists():
             meta = json.loads(self.meta_path().read_text())
             self.chunk_points, self.chunks = meta["chunk_points"], meta["chunks"]
@@ -227,10 +230,13 @@ class Combination:
             self.program_bytes, self.memory_replans = meta.get("program_bytes"), meta.get("memory_replans", 0)
             self.compiles, self.compile_s_total = meta.get("compiles", 0), meta.get("compile_s_total", 0.0)
             self.compiles_complete = meta.get("compiles_complete", "compiles" in meta)
-            return
+            # a resumed split stays as it ran; one that has not run yet follows a lower --max-lanes
+            if self.ran_any() or self.chunk_points // n_devices * seeds <= max_lanes:
+                return
+            print(f"  {self.name}: planned {self.chunk_points} points x {seeds} seeds a chunk, more than "
+                  f"--max-lanes {max_lanes} a device; none has run: planned again", flush=True)
         self.build()
         per_lane = self.lane_bytes()
-        seeds = self.mg.args.seeds
         fit = max(1, int(0.25 * device_memory() // max(1, 3 * per_lane)))  # state, copies, temporaries
         lanes = min(max_lanes, fit) * n_devices
         cp = max(1, lanes // seeds)
