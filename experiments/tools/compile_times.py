@@ -3,7 +3,7 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
-        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step|bc-fit|rnd-fit]
+        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step|resets|physics|bc-fit|rnd-fit]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -16,7 +16,9 @@ seconds), so that an option's cost at run time is measured with its saving at co
 ``--without evaluation`` compiles the same programs with the policy evaluation
 (``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant;
 ``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
-HalfCheetah) replaced by a cheap function of the action (resets stay); ``--without bc-fit``
+HalfCheetah) replaced by a cheap function of the action (resets stay); ``--without resets``
+the resets (``Rollout.reset_batch``: copies of one state computed before tracing, so no
+reset is compiled into the program); ``--without physics`` both; ``--without bc-fit``
 and ``--without rnd-fit`` with the policy's and the RND predictor's SGD loops
 (``bc.train``, ``rnd.train``) returning their input state. The difference to a
 run without the flag is what that part adds to each executable's compile (a measurement
@@ -53,13 +55,16 @@ def main(argv=None) -> int:
             return benchmark.EXIT_BAD_INPUT
     if without is None:
         return measure(argv, run_them, None)
-    owner, name, stub = STUBS[without]
-    real = getattr(owner(), name)
-    setattr(owner(), name, stub)
+    owner, names, stubs = STUBS[without]
+    names, stubs = (names, stubs) if isinstance(names, tuple) else ((names,), (stubs,))
+    real = [getattr(owner(), n) for n in names]
+    for n, stub in zip(names, stubs):
+        setattr(owner(), n, stub)
     try:
         return measure(argv, False, without)
     finally:
-        setattr(owner(), name, real)
+        for n, r in zip(names, real):
+            setattr(owner(), n, r)
 
 
 def _no_evaluation(self, act_fn, key):
@@ -70,6 +75,15 @@ def _no_evaluation(self, act_fn, key):
 def _no_env_step(self, state, action):
     import jax.numpy as jnp
     return state.replace(obs=state.obs + 1e-3 * jnp.mean(action, axis=-1, keepdims=True))
+
+
+def _constant_resets(self, key, n):
+    import jax
+    import jax.numpy as jnp
+    if not hasattr(self, "_one_reset"):
+        with jax.ensure_compile_time_eval():  # computed now, a constant of the program
+            self._one_reset = jax.device_get(jax.jit(self.env.reset)(jax.random.key(0)))
+    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), self._one_reset)
 
 
 def _no_bc_fit(net, space, state, *args, **kwargs):
@@ -93,9 +107,11 @@ def _module(name):
     return lambda: importlib.import_module(f"rnd_dagger_jax.{name}")
 
 
-# --without NAME: what is replaced (its owner, attribute) and by what
+# --without NAME: what is replaced (its owner, attributes) and by what
 STUBS = {"evaluation": (_rollout, "evaluate_counted", _no_evaluation),
          "env-step": (_rollout, "step_batch", _no_env_step),
+         "resets": (_rollout, "reset_batch", _constant_resets),
+         "physics": (_rollout, ("step_batch", "reset_batch"), (_no_env_step, _constant_resets)),
          "bc-fit": (_module("bc"), "train", _no_bc_fit),
          "rnd-fit": (_module("rnd"), "train", _no_rnd_fit)}
 
