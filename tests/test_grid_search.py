@@ -355,3 +355,16 @@ def test_a_planned_split_that_has_not_run_follows_a_lower_max_lanes(tmp_path, ca
     c.split(2, 1)
     grid_runner.write_json(c.chunk_path(0), {"points": c.chunks[0], "curves": {}, "run_s": 1.0})
     assert planned(2).chunk_points == 2
+
+
+def test_the_command_exits_3_when_stopped_without_waiting_for_compiles(tmp_path):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "experiments.grid_search", *ARGS, "--out", str(tmp_path / "o"),
+                        "--choices", str(tmp_path / "c.json"), "--stop-after", "0.5"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert "4 chunks not started (" in r.stdout, r.stdout[-2000:]
+    for name in ("000-000", "000-001", "001-000", "001-001"):
+        assert f"pointreach/rnd_dagger/{name}" in r.stdout
+    assert not (tmp_path / "c.json").exists()
