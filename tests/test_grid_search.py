@@ -31,6 +31,14 @@ def finished(tmp_path_factory):
     return out
 
 
+def method_grid(out, method="rnd_dagger", *extra):
+    """The MethodGrid of ``method`` under ARGS (``extra`` overrides), without running it."""
+    args = list(ARGS)
+    args[args.index("--method") + 1] = method
+    args = grid_search.parse_args(args + ["--out", str(out), "--choices", str(out / "choices.json"), *extra])
+    return grid_runner.MethodGrid("pointreach", method, args)
+
+
 def load(out):
     return json.loads((out / "pointreach" / "rnd_dagger" / "grid.json").read_text())
 
@@ -318,10 +326,7 @@ def test_a_chunk_far_below_the_device_grows_once_within_max_lanes(finished, tmp_
 
 def test_a_chunk_is_estimated_from_its_combination_then_its_method_then_its_env(finished, tmp_path):
     def grid_of(method):
-        args = grid_search.parse_args(["--env", "pointreach", "--method", method, "--grid", "small", "--preset",
-                                       "tiny", "--seeds", "2", "--out", str(finished),
-                                       "--choices", str(tmp_path / "c.json")])
-        mg = grid_runner.MethodGrid("pointreach", method, args)
+        mg = method_grid(finished, method)
         for c in mg.combinations:
             if c.meta_path().exists():
                 c.plan(2, 1)  # the finished run's split, from its meta files
@@ -338,9 +343,8 @@ def test_a_chunk_is_estimated_from_its_combination_then_its_method_then_its_env(
 
 def test_a_planned_split_that_has_not_run_follows_a_lower_max_lanes(tmp_path, capsys):
     def planned(lanes):
-        args = grid_search.parse_args(ARGS + ["--out", str(tmp_path / "p"), "--max-lanes", str(lanes)])
-        c = grid_runner.MethodGrid("pointreach", "rnd_dagger", args).combinations[0]
-        c.plan(args.max_lanes, 1)
+        c = method_grid(tmp_path / "p", "rnd_dagger", "--max-lanes", str(lanes)).combinations[0]
+        c.plan(lanes, 1)
         return c
     assert planned(4).chunk_points == 2  # 2 points x 2 seeds a chunk
     assert planned(8).chunk_points == 2  # a higher limit keeps the split

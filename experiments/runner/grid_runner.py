@@ -180,9 +180,14 @@ def chunk_provenance(combinations) -> dict:
     for c in combinations:
         for j in range(len(c.chunks)):
             rec = json.loads(c.chunk_path(j).read_text())
-            for d, k in ((devices, rec.get("device", "unrecorded")), (versions_, rec.get("jax_version", "unrecorded"))):
-                d[k] = d.get(k, 0) + 1
+            add_counts(devices, {rec.get("device", "unrecorded"): 1})
+            add_counts(versions_, {rec.get("jax_version", "unrecorded"): 1})
     return {"device": describe_counts(devices), "chunk_devices": devices, "chunk_jax_versions": versions_}
+
+
+def add_counts(into: Dict[str, int], counts: Dict[str, int]) -> None:
+    for k, n in counts.items():
+        into[k] = into.get(k, 0) + n
 
 
 def describe_counts(counts: Dict[str, int]) -> str:
@@ -341,6 +346,13 @@ class Combination:
         self.write_meta()
         return self
 
+    def chunk_name(self, j: int) -> str:
+        return f"{self.name}-{j:03d}"  # <env>/<method>/<combination>-<chunk>
+
+    def missing(self) -> List[str]:
+        """The names of the chunks without a file."""
+        return [self.chunk_name(j) for j in range(len(self.chunks)) if not self.chunk_path(j).exists()]
+
     def ran_any(self) -> bool:
         return any(self.chunk_path(j).exists() for j in range(len(self.chunks)))
 
@@ -389,9 +401,10 @@ class Combination:
         env = [t for c in env_peers if c.mg.env == self.mg.env and c.chunks for t in c.finished_run_s()]
         return min(env) if env else None
 
-    def run(self, device: str, deadline: Optional[float] = None, env_peers: List["Combination"] = ()) -> List[int]:
+    def run(self, device: str, deadline: Optional[float] = None, env_peers: List["Combination"] = ()) -> List[str]:
         """Run the chunks that lack a file; returns those not started because the deadline
-        (``time.monotonic()`` seconds) would have come first (``estimate_s``)."""
+        (``time.monotonic()`` seconds) would have come first (``estimate_s``), as ``missing``
+        names them."""
         import jax
         from rnd_dagger_jax import sharding
         left_out = []
@@ -419,7 +432,7 @@ class Combination:
                                             "device": device, "jax_version": jax.__version__})
             if after_chunk is not None:
                 after_chunk(self.name)
-        return left_out
+        return [self.chunk_name(j) for j in left_out]
 
     def record(self) -> dict:
         run_s = sum(json.loads(self.chunk_path(j).read_text())["run_s"] for j in range(len(self.chunks)))
@@ -479,10 +492,12 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
     ``args.deadline`` (``time.monotonic()`` seconds; None: none) would have come first,
     as ``<env>/<method>/<combination>-<chunk>`` (empty: the grid is finished)."""
     import jax
+    from experiments.benchmark import device_name
     from rnd_dagger_jax import sharding
     n_dev = args.devices or 1
     mesh = sharding.make_mesh(n_dev) if n_dev > 1 else None
     deadline = getattr(args, "deadline", None)
+    device = device_name()
     for mg in grids_:
         for c in mg.combinations:
             c.plan(args.max_lanes, n_dev)
@@ -509,9 +524,9 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
             pending.remove(fut)
             c = fut.result()
             if deadline is not None and time.monotonic() >= deadline:
-                left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
+                left += c.missing()
                 continue
-            left += [f"{c.name}-{j:03d}" for j in c.run(device_label(), deadline, every)]
+            left += c.run(device, deadline, every)
             if c.mg.done():
                 on_done(c.mg)
     finally:
@@ -520,8 +535,7 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
         # a compilation still running when the deadline came is abandoned, not waited for
         pool.shutdown(wait=deadline is None, cancel_futures=True)
     for f in pending:
-        c = futures[f]
-        left += [f"{c.name}-{j:03d}" for j in range(len(c.chunks)) if not c.chunk_path(j).exists()]
+        left += futures[f].missing()
     return left
 
 
@@ -543,11 +557,6 @@ def exit_process(code: int) -> None:
         sys.stderr.flush()
         os._exit(code)
     sys.exit(code)
-
-
-def device_label() -> str:
-    from experiments.benchmark import device_name
-    return device_name()
 
 
 def table_markdown(results: List[dict]) -> str:
@@ -588,10 +597,8 @@ def table_markdown(results: List[dict]) -> str:
     devices: Dict[str, int] = {}
     versions_: Dict[str, int] = {}
     for r in results:
-        for src, dst in ((r.get("chunk_devices", {r["device"]: 1}), devices),
-                         (r.get("chunk_jax_versions", {r["jax_version"]: 1}), versions_)):
-            for k, n in src.items():
-                dst[k] = dst.get(k, 0) + n
+        add_counts(devices, r.get("chunk_devices", {r["device"]: 1}))
+        add_counts(versions_, r.get("chunk_jax_versions", {r["jax_version"]: 1}))
     lines += ["", "Compile s: the last call's compilation of each program (its memory replans included); "
               "compilations: every XLA compilation over all calls, with their seconds added up (>=: "
               "a program planned before this count was kept counts only its later ones); "
