@@ -32,7 +32,6 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from rnd_dagger_jax import bc, gates, normalize, rnd, spaces
@@ -189,41 +188,17 @@ class Rollout:
 
     # --- env plumbing -------------------------------------------------------------------
     def reset_batch(self, key: jax.Array, n: int):
-        return self.reset_keys(jax.random.split(key, n))
-
-    def reset_keys(self, keys: jax.Array):
-        """Fresh reset states, one per key of ``keys [n]`` (one vmapped reset)."""
-        return self._reset(keys)
-
-    def carry_keys(self, key: jax.Array, n_envs: int | None = None) -> jax.Array:
-        """The reset keys ``[n_envs]`` of ``init_carry(key, n_envs)``."""
-        return jax.random.split(jax.random.split(key)[0], self.cfg.n_envs if n_envs is None else n_envs)
-
-    def eval_keys(self, key: jax.Array) -> jax.Array:
-        """The reset keys ``[n_eval_episodes]`` of ``evaluate_counted(act_fn, key)``."""
-        return jax.random.split(jax.random.split(key)[0], self.cfg.n_eval_episodes)
-
-    def resets(self, *keys: jax.Array) -> list:
-        """The reset states of several places at once: ``resets(k_1, k_2, ...)`` with keys
-        ``k_i [n_i]`` gives ``[reset_keys(k_1), reset_keys(k_2), ...]`` from one reset of
-        all ``sum n_i`` keys. A program so holds one copy of the env's reset code where it
-        would hold one per place (MJX's reset, ``mjx.forward``, is a large part of
-        HalfCheetah's compile: ``experiments.tools.compile_times --without resets``)."""
-        states = self.reset_keys(jnp.concatenate(keys))
-        ends = np.cumsum([k.shape[0] for k in keys])
-        return [jax.tree.map(lambda x, a=a, b=b: x[a:b], states) for a, b in zip([0, *ends[:-1]], ends)]
+        return self._reset(jax.random.split(key, n))
 
     def step_batch(self, state, action):
         return self._step(state, action)
 
-    def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode=0, state=None) -> RolloutCarry:
+    def init_carry(self, key: jax.Array, n_envs: int | None = None, first_episode=0) -> RolloutCarry:
         """Fresh resets of ``n_envs`` envs. ``first_episode`` (an int or a traced scalar)
-        offsets the episode ids (ids grow by ``n_envs`` per episode). ``state``, when given,
-        is the resets already computed from ``carry_keys(key, n_envs)`` (``resets``)."""
+        offsets the episode ids (ids grow by ``n_envs`` per episode)."""
         n_envs = self.cfg.n_envs if n_envs is None else n_envs
         k_env, key = jax.random.split(key)
-        if state is None:
-            state = self.reset_batch(k_env, n_envs)
+        state = self.reset_batch(k_env, n_envs)
         return RolloutCarry(
             env_state=state,
             gate=gates.init_gate((n_envs,)),
@@ -510,17 +485,15 @@ class Rollout:
         ``n_eval_episodes`` fresh episodes (``evaluate_counted``'s first value)."""
         return self.evaluate_counted(act_fn, key)[0]
 
-    def evaluate_counted(self, act_fn: Callable, key: jax.Array, state=None):
+    def evaluate_counted(self, act_fn: Callable, key: jax.Array):
         """``(task performance, non-finite episodes)`` of ``act_fn`` alone on
         ``n_eval_episodes`` fresh episodes (one each, at most ``eval_steps`` steps): the
         success rate, or the mean undiscounted return. An episode whose return is not
         finite (NaN physics, an infinite reward) is counted; it stays in a success rate as a
-        failure and is left out of a mean return (NaN when no episode is finite). ``state``,
-        when given, is the episodes' resets already computed from ``eval_keys(key)``."""
+        failure and is left out of a mean return (NaN when no episode is finite)."""
         e = self.cfg.n_eval_episodes
         k_reset, key = jax.random.split(key)
-        if state is None:
-            state = self.reset_batch(k_reset, e)
+        state = self.reset_batch(k_reset, e)
 
         def body(c, k):
             state, finished, ret, success = c

@@ -318,37 +318,31 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         )
 
     def initial_dataset(hp: HyperParams, key: jax.Array):
-        """A fresh learner and D0: ``(state, D0's RoundStats, learn key, evaluation key and
-        its episodes' resets)``."""
+        """A fresh learner and D0: ``(state, D0's RoundStats, learn key, evaluation key)``."""
         k_carry, k_pol, k_rnd, k_learn, k_eval, k_d0, key = jax.random.split(key, 7)
-        n_d0 = cfg.initial_envs or cfg.n_envs
-        # the session's, D0's and the evaluation's resets in one call (one copy of the env's
-        # reset code in the program); each from its own keys, as if made apart
-        carry_state, d0_state, eval_state = ro.resets(ro.carry_keys(k_carry), ro.carry_keys(k_d0, n_d0),
-                                                      ro.eval_keys(k_eval))
         s = SessionState(
             iteration=jnp.zeros((), jnp.int32),
             key=key,
             **new_learner(hp, k_pol, k_rnd)._asdict(),
-            carry=ro.init_carry(k_carry, first_episode=1 << 24, state=carry_state),  # D0's episodes come first
+            carry=ro.init_carry(k_carry, first_episode=1 << 24),  # D0's episodes come first
             counters=Counters.zeros(),
         )
         # The initial dataset: the expert drives its own envs (whole episodes from reset);
         # its cost is not part of the session's counts, but rows it refused (NaN) are.
-        d0_carry = ro.init_carry(k_d0, n_d0, state=d0_state)
+        d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
         _, buf, d0, d0_round = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
                                           s.counters, cfg.initial_size, cfg.initial_steps)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
-        return s, d0_round, k_learn, (k_eval, eval_state)
+        return s, d0_round, k_learn, k_eval
 
-    def evaluated_first(hp: HyperParams, learned, d0_round, evaluation):
+    def evaluated_first(hp: HyperParams, learned, d0_round, k_eval):
         s, bc_loss, rnd_loss = learned
-        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), *evaluation)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, iteration_metrics(s, perf, d0_round.of_initial_dataset(), bc_loss, rnd_loss)
 
     def init(hp: HyperParams, key: jax.Array):
-        s, d0_round, k_learn, evaluation = initial_dataset(hp, key)
-        return evaluated_first(hp, learn(hp, s, k_learn, first=True), d0_round, evaluation)
+        s, d0_round, k_learn, k_eval = initial_dataset(hp, key)
+        return evaluated_first(hp, learn(hp, s, k_learn, first=True), d0_round, k_eval)
 
     def init_lanes(hps: HyperParams, key: jax.Array, over: str = "vmap"):
         """``init`` of several lanes of one seed (``hps`` with a leading ``[M]`` axis; every
@@ -359,9 +353,9 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         ``map`` (``lax.map``). Equal to ``vmap(init, (0, None))`` on every field (the fitted
         parameters to float32 rounding: the fit's batch differs)."""
         hp0 = jax.tree.map(lambda x: x[0], hps)
-        s, d0_round, k_learn, evaluation = initial_dataset(hp0, key)
+        s, d0_round, k_learn, k_eval = initial_dataset(hp0, key)
         fit_out = fit(hp0, s, k_learn, True, True, trains_rnd)
-        lane = lambda hp: evaluated_first(hp, fitted(hp, s, kept(hp, s, fit_out)), d0_round, evaluation)
+        lane = lambda hp: evaluated_first(hp, fitted(hp, s, kept(hp, s, fit_out)), d0_round, k_eval)
         return jax.vmap(lane)(hps) if over == "vmap" else jax.lax.map(lane, hps)
 
     def iterate(hp: HyperParams, s: SessionState):
@@ -370,11 +364,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         r = RoundStats.zeros()
         bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
         collects = gates.prop(method, "collects", hp)
-        fresh = method == ANY or collects  # static: whether the round collects (under ANY, maybe)
-        # the next round's and the evaluation's resets in one call, each from its own keys
-        next_state, eval_state = (ro.resets(ro.carry_keys(k_next), ro.eval_keys(k_eval)) if fresh
-                                  else (None, None))
-        if fresh:
+        if method == ANY or collects:
             # DAgger's mixing: collection round i = 1, 2, ... drives with beta0^(i-1).
             beta = hp.beta0 ** s.iteration.astype(jnp.float32)
             quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
@@ -391,10 +381,9 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                 learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
                 s = select_tree(collects, learned, s)
             # the next round starts from fresh resets; episode ids keep growing
-            s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1,
-                                              state=next_state))
+            s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
         s = s.replace(iteration=s.iteration + 1)
-        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval, eval_state)
+        perf = ro.evaluate_counted(ro.policy_act_fn(learner_of(s), method, hp), k_eval)
         return s, iteration_metrics(s, perf, r, bc_loss, rnd_loss)
 
     def run(hp: HyperParams, key: jax.Array):

@@ -17,7 +17,7 @@ seconds), so that an option's cost at run time is measured with its saving at co
 (``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant;
 ``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
 HalfCheetah) replaced by a cheap function of the action (resets stay); ``--without resets``
-the resets (``Rollout.reset_keys``: copies of one state computed before tracing, so no
+the resets (``Rollout.reset_batch``: copies of one state computed before tracing, so no
 reset is compiled into the program); ``--without physics`` both; ``--without bc-fit``
 and ``--without rnd-fit`` with the policy's and the RND predictor's SGD loops
 (``bc.train``, ``rnd.train``) returning their input state. The difference to a
@@ -77,10 +77,9 @@ def _no_env_step(self, state, action):
     return state.replace(obs=state.obs + 1e-3 * jnp.mean(action, axis=-1, keepdims=True))
 
 
-def _constant_resets(self, keys):
+def _constant_resets(self, key, n):
     import jax
     import jax.numpy as jnp
-    n = keys.shape[0]
     if not hasattr(self, "_one_reset"):
         with jax.ensure_compile_time_eval():  # computed now, a constant of the program
             self._one_reset = jax.device_get(jax.jit(self.env.reset)(jax.random.key(0)))
@@ -111,8 +110,8 @@ def _module(name):
 # --without NAME: what is replaced (its owner, attributes) and by what
 STUBS = {"evaluation": (_rollout, "evaluate_counted", _no_evaluation),
          "env-step": (_rollout, "step_batch", _no_env_step),
-         "resets": (_rollout, "reset_keys", _constant_resets),
-         "physics": (_rollout, ("step_batch", "reset_keys"), (_no_env_step, _constant_resets)),
+         "resets": (_rollout, "reset_batch", _constant_resets),
+         "physics": (_rollout, ("step_batch", "reset_batch"), (_no_env_step, _constant_resets)),
          "bc-fit": (_module("bc"), "train", _no_bc_fit),
          "rnd-fit": (_module("rnd"), "train", _no_rnd_fit)}
 

@@ -157,43 +157,6 @@ def test_each_round_starts_from_frame_zero(dagger_run):
             assert not prev & set(buf.episode[rows].tolist())
 
 
-def test_resets_of_several_places_are_made_in_one_call_and_equal_each_place_own():
-    """The session's carry, D0's and the evaluation's resets are one call in ``init``, the
-    next round's and the evaluation's one in ``iterate`` (the env's reset code is so in
-    each program once, plus the loops' pools); each place's states are its own keys'."""
-    cfg = config("dagger")
-    hp = HyperParams.create(beta0=0.5)
-    ro = make_session(ENV, EXPERT, cfg, hp).rollout
-    k1, k2, k3 = jax.random.split(jax.random.key(7), 3)
-    merged = ro.resets(ro.carry_keys(k1), ro.carry_keys(k2, 2), ro.eval_keys(k3))
-    apart = [ro.init_carry(k1).env_state, ro.init_carry(k2, 2).env_state,
-             ro.reset_batch(jax.random.split(k3)[0], cfg.n_eval_episodes)]
-    assert [int(m.obs.shape[0]) for m in merged] == [1, 2, 8]
-    for m, a in zip(merged, apart):
-        for x, y in zip(jax.tree.leaves(m), jax.tree.leaves(a)):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    # the places that reset while a program is traced: one call each
-    calls = []
-    real = type(ro).reset_keys
-
-    def counted(self, keys):
-        calls.append(int(keys.shape[0]))
-        return real(self, keys)
-
-    type(ro).reset_keys = counted
-    try:
-        session = make_session(ENV, EXPERT, cfg, hp)
-        s0, _ = jax.eval_shape(session.init, hp, jax.random.key(0))
-        in_init, calls[:] = list(calls), []
-        jax.eval_shape(session.iterate, hp, s0)
-        in_iterate = list(calls)
-    finally:
-        type(ro).reset_keys = real
-    # init: the carry, D0 and the evaluation (1 + 2 + 8), then D0's pool; iterate: the next
-    # carry and the evaluation (1 + 8), then the collection's pool
-    assert in_init == [1 + 2 + 8, 2] and in_iterate == [1 + 8, 1]
-
-
 def test_a_short_quota_is_reported():
     """A step cap of 8 frames cannot give T = 80 labels: the round stops short and
     labels_added says so."""
