@@ -4,7 +4,7 @@
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
-        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--programs auto|split|per-env]
+        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
 
@@ -21,7 +21,10 @@ readings, and Table 4's elsewhere; each result's config names every value's sour
 ``--defaults table4`` keeps Table 4's values. ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads
 (one on a CPU), each in stages (``Stages``: init, iterate, the map's trace), and each runs
-as soon as its init is compiled.
+as soon as its init is compiled. ``--compile-stages`` compiles a program's stages at once
+(``at-once``, each in a thread; the accelerator default: the last stage is ready sooner) or
+one after another (``in-turn``, the CPU default: init is ready soonest, and the run's cores
+are not taken by the other stages' compiles).
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
 ``per-env`` (default) or ``split``; ``--method-axis`` runs a program's methods side by side
 (``vmap``, the accelerator default) or one after another, each lane computing only what its
@@ -107,6 +110,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                         "turn (SessionConfig.wave_width; changes no result): auto (the preset's: "
                         "the paper preset's on every env, none for quick) or an int >= 0 (0: one "
                         "episode after another, with auto-reset)")
+    p.add_argument("--compile-stages", default="auto",
+                   help="a program's stages (init, iterate, the map's trace): compiled at-once "
+                        "(in threads, traced one at a time; the accelerator default) or in-turn "
+                        "(init first, so that its run starts soonest; the CPU default)")
     p.add_argument("--compiler-options", default="default",
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
                         "deterministic (those, and on a GPU XLA's deterministic ops) or none")
@@ -152,6 +159,13 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--first-fit {args.first_fit!r}: allowed: {', '.join(FIRST_FITS)}")
     if args.bc_session not in BC_SESSIONS:
         raise BadInput(f"--bc-session {args.bc_session!r}: allowed: {', '.join(BC_SESSIONS)}")
+    if args.compile_stages not in COMPILE_STAGES:
+        raise BadInput(f"--compile-stages {args.compile_stages!r}: allowed: {', '.join(COMPILE_STAGES)}")
+    if args.compile_stages == "auto":
+        # on a CPU backend the stages' compiles would take the cores that init's run needs
+        # (programs compile one at a time there for the same reason); elsewhere, at once
+        import jax
+        args.compile_stages = "in-turn" if jax.default_backend() == "cpu" else "at-once"
     if args.preset is None or args.programs == "auto" or args.method_axis == "auto":
         if gpu_present is None:
             import jax
@@ -314,6 +328,7 @@ COMPILER_CHOICES = ("default", "deterministic", "none")
 METHOD_AXES = ("map", "vmap")
 FIRST_FITS = ("auto", "shared", "per-lane")
 BC_SESSIONS = ("auto", "derived", "lane")
+COMPILE_STAGES = ("auto", "at-once", "in-turn")
 DEFAULTS = ("grid", "table4")
 
 
@@ -516,18 +531,29 @@ class Program:
             init, step = self.seeds.compile(batched_init, batched_step)
             with TRACE_LOCK:
                 self.state_shape, metrics_shape = jax.eval_shape(init, self.hp_in, self.keys_in)
-            self.init = self._timed("init", lambda: init.trace(self.hp_in, self.keys_in))
+            jobs = {"init": lambda: init.trace(self.hp_in, self.keys_in)}
             if self.bc_from:
                 bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
                 lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
                 # on several devices the lane's seeds stay sharded: compiled at the first call
-                self.bc_row = bc_row if self.seeds.mesh is not None else self._timed("bc_row", lambda: bc_row.trace(
-                    self.hp_bc, jax.tree.map(lane, self.state_shape), jax.tree.map(lane, metrics_shape)))
+                if self.seeds.mesh is None:
+                    jobs["bc_row"] = lambda: bc_row.trace(self.hp_bc, jax.tree.map(lane, self.state_shape),
+                                                          jax.tree.map(lane, metrics_shape))
+                else:
+                    self.bc_row = bc_row
+            jobs["iterate"] = lambda: step.trace(self.hp_in, self.state_shape)
+            trace_job = self.trace_job()
+            if trace_job is not None:
+                jobs["trace"] = trace_job
+            compiled = self._compile_jobs(jobs)
+            self.init = compiled("init")
+            if "bc_row" in jobs:
+                self.bc_row = compiled("bc_row")
             self.init_compile_s = time.perf_counter() - t0
             self.stages.done("init")
-            self.step = self._timed("iterate", lambda: step.trace(self.hp_in, self.state_shape))
+            self.step = compiled("iterate")
             self.stages.done("iterate")
-            self.trace = self.compile_trace()
+            self.trace = compiled("trace") if trace_job is not None else None
         except BaseException as e:
             self.stages.fail(e)
             raise
@@ -535,6 +561,19 @@ class Program:
         self.compile_s = self.compiled_at - t0
         self.stages.done("trace")
         return self
+
+    def _compile_jobs(self, jobs: dict):
+        """``name -> executable`` of ``jobs`` (``{name: trace}``, in the order a run needs
+        them). In turn (``--compile-stages in-turn``), each is compiled when asked for, so
+        init is ready soonest; at once, all start now, each in its own thread (tracing
+        still one at a time, ``TRACE_LOCK``), so the program's last stage is ready sooner.
+        A failure reaches the caller when it asks for that stage."""
+        if self.args.compile_stages != "at-once" or len(jobs) == 1:
+            return lambda name: self._timed(name, jobs[name])
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="stage")
+        futures = {name: pool.submit(self._timed, name, trace) for name, trace in jobs.items()}
+        pool.shutdown(wait=False)  # the threads finish their compiles; nothing more is submitted
+        return lambda name: futures[name].result()
 
     def _timed(self, name: str, trace):
         """``trace()``'s executable (``jit(f).trace(...)``, under ``TRACE_LOCK``), lowered and
@@ -550,9 +589,10 @@ class Program:
                                       "lock_wait": t0 - t_wait}
         return compiled
 
-    def compile_trace(self):
-        """The picture round's trace (one method, seed 0), compiled here with the rest, or
-        None when no map is due (no picture method, or its round is out of range)."""
+    def trace_job(self):
+        """The picture round's trace (one method, seed 0) to compile with the rest (a
+        function that traces it), or None when no map is due (no picture method, or its
+        round is out of range)."""
         import jax
         pictured = [m for m in self.lanes if m in PICTURE_METHODS]
         if not pictured or not 1 <= self.args.picture_iteration <= self.cfg.n_iterations:
@@ -560,7 +600,7 @@ class Program:
         hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
         s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), self.state_shape)
         trace = jax.jit(self.session.trace, static_argnums=2)
-        return self._timed("trace", lambda: trace.trace(hp_j, s_j0, trace_chunks(self.cfg)))
+        return lambda: trace.trace(hp_j, s_j0, trace_chunks(self.cfg))
 
     def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s, compile_wait_s: float,
                compile_s: Optional[float] = None) -> dict:
@@ -833,7 +873,7 @@ def trace_inputs(hp, state, methods, folder: pathlib.Path) -> list:
 def save_traces(trace, inputs: list, n_envs: int = 4) -> None:
     """Frames of seed 0's next collection round for the methods that have maps (the same
     frames that round will see, as ``trace`` replays the collection's keys), from
-    ``trace_inputs``. ``trace`` is ``Program.compile_trace``'s executable of ``session.trace``."""
+    ``trace_inputs``. ``trace`` is the executable of ``session.trace`` that ``Program.compile`` made from ``Program.trace_job``."""
     import numpy as np
 
     for path, hp_j, s_j0 in inputs:
@@ -916,7 +956,8 @@ def main(argv=None) -> int:
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
-               "compile_workers": workers, "programs_grouping": args.programs,
+               "compile_workers": workers, "compile_stages": args.compile_stages,
+               "programs_grouping": args.programs,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()),
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],

@@ -298,9 +298,12 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     # only what its method reads: SessionConfig.method_branches) or side by side in one
     # vmap (every lane fits N policies and the RND predictor): the same sessions, counts
     # exactly, the thresholds each method reads to float32 rounding; and BC's session, a
-    # lane there (skipping the refits), is derived here (``--bc-session auto``): the same
+    # lane there (skipping the refits), is derived here (``--bc-session auto``): the same;
+    # its four stages (init, bc_row, iterate, trace) compiled at once, as on an accelerator
     vmapped = tmp_path / "vmap"
-    assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap"]) == 0
+    assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap",
+                                  "--compile-stages", "at-once"]) == 0
+    assert json.loads((vmapped / "summary.json").read_text())["compile_stages"] == "at-once"
     mapped_cfg, vmapped_cfg = rnd["config"], load(vmapped, "rnd_dagger")["config"]
     assert rnd["method_axis"] == "map" and load(vmapped, "rnd_dagger")["method_axis"] == "vmap"
     assert mapped_cfg["method_branches"] is True and vmapped_cfg["method_branches"] is False
@@ -320,7 +323,8 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     parts = load(vmapped, "rnd_dagger")["compile_parts_s"]
     assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
     assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
-    assert sum(v["lower"] + v["compile"] for v in parts.values()) <= load(vmapped, "rnd_dagger")["compile_time_s"]
+    # compiled at once, each stage within the program's compile (their sum may exceed it)
+    assert max(v["lower"] + v["compile"] for v in parts.values()) <= load(vmapped, "rnd_dagger")["compile_time_s"]
 
 
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
@@ -357,6 +361,42 @@ def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once()
     assert waits[0] < 0.1 and waits[2] > 0.3  # the last thread waited for two tracings
     parts = programs[0].compile_parts_s["init"]
     assert parts["lower"] >= 0.4 and parts["compile"] >= 0.2  # tracing + lowering, then compiling
+
+
+@pytest.mark.parametrize("mode", ["at-once", "in-turn"])
+def test_compile_stages_at_once_overlap_and_in_turn_wait_to_be_asked(mode):
+    """``Program._compile_jobs``: at once, every stage's compile starts at the call and a
+    failed one raises only where its stage is asked for; in turn, a stage compiles when
+    asked, so init is ready first."""
+    import threading
+    import time
+    import types
+
+    started, lock = [], threading.Lock()
+
+    def timed(name, trace):
+        with lock:
+            started.append(name)
+        time.sleep(0.3)
+        return trace()
+
+    def broken():
+        raise RuntimeError("iterate: out of memory")
+
+    fake = types.SimpleNamespace(args=types.SimpleNamespace(compile_stages=mode), _timed=timed)
+    compiled = benchmark.Program._compile_jobs(fake, {"init": lambda: "init exe", "iterate": broken,
+                                                      "trace": lambda: "trace exe"})
+    time.sleep(0.1)
+    assert sorted(started) == (["init", "iterate", "trace"] if mode == "at-once" else [])
+    t0 = time.perf_counter()
+    assert compiled("init") == "init exe"
+    with pytest.raises(RuntimeError, match="^iterate: out of memory$"):
+        compiled("iterate")
+    assert compiled("trace") == "trace exe"
+    waited = time.perf_counter() - t0
+    assert started[-1] == "trace"
+    # at once, the three 0.3 s compiles overlapped; in turn, one after another
+    assert waited < 0.5 if mode == "at-once" else waited > 0.85
 
 
 def test_seeds_split_over_devices_equal_the_one_device_run(finished, tmp_path):

@@ -126,8 +126,10 @@ def measure(argv, run_them: bool, without) -> int:
         json_out = pathlib.Path(argv[i + 1])
         del argv[i:i + 2]
     with tempfile.TemporaryDirectory() as tmp:
+        # a program's stages one after another unless asked otherwise: each part's time its own
+        stages = [] if "--compile-stages" in argv else ["--compile-stages", "in-turn"]
         try:
-            args = benchmark.parse_args(argv + ["--out", str(pathlib.Path(tmp) / "run")])
+            args = benchmark.parse_args(argv + stages + ["--out", str(pathlib.Path(tmp) / "run")])
         except benchmark.BadInput as e:
             print(f"error: {e}", file=sys.stderr)
             return benchmark.EXIT_BAD_INPUT
@@ -146,6 +148,7 @@ def measure(argv, run_them: bool, without) -> int:
            "compiler_options": benchmark.compiler_options(args.compiler_options),
            "preset": args.preset, "seeds": args.seeds, "without": without,
            "programs_grouping": args.programs, "compile_workers": args.compile_workers or 1,
+           "compile_stages": args.compile_stages,
            "build_s": built, "wall_s": time.perf_counter() - t0,
            "programs": [{"env": p.env_name, "methods": p.methods, "compile_s": p.compile_s,
                          "parts_s": p.compile_parts_s, "run_s": r} for p, r in zip(programs, runs)]}
