@@ -22,7 +22,7 @@ readings, and Table 4's elsewhere; each result's config names every value's sour
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads
 (one on a CPU), each in stages (``Stages``: init, iterate, the map's trace), and each runs
 as soon as its init is compiled. ``--compile-stages`` compiles a program's stages at once
-(``at-once``, each in a thread; the accelerator default: the last stage is ready sooner) or
+(``at-once``, each in a thread; the GPU default: the last stage is ready sooner) or
 one after another (``in-turn``, the CPU default: init is ready soonest, and the run's cores
 are not taken by the other stages' compiles).
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
@@ -112,7 +112,7 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                         "episode after another, with auto-reset)")
     p.add_argument("--compile-stages", default="auto",
                    help="a program's stages (init, iterate, the map's trace): compiled at-once "
-                        "(in threads, traced one at a time; the accelerator default) or in-turn "
+                        "(in threads, traced one at a time; the GPU default) or in-turn "
                         "(init first, so that its run starts soonest; the CPU default)")
     p.add_argument("--compiler-options", default="default",
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
@@ -161,16 +161,15 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--bc-session {args.bc_session!r}: allowed: {', '.join(BC_SESSIONS)}")
     if args.compile_stages not in COMPILE_STAGES:
         raise BadInput(f"--compile-stages {args.compile_stages!r}: allowed: {', '.join(COMPILE_STAGES)}")
-    if args.compile_stages == "auto":
-        # on a CPU backend the stages' compiles would take the cores that init's run needs
-        # (programs compile one at a time there for the same reason); elsewhere, at once
-        import jax
-        args.compile_stages = "in-turn" if jax.default_backend() == "cpu" else "at-once"
-    if args.preset is None or args.programs == "auto" or args.method_axis == "auto":
+    if args.preset is None or "auto" in (args.programs, args.method_axis, args.compile_stages):
         if gpu_present is None:
             import jax
             gpu_present = jax.default_backend() == "gpu"
         args.preset = args.preset or ("paper" if gpu_present else "quick")
+        if args.compile_stages == "auto":
+            # on a CPU the stages' compiles would take the cores that init's run needs
+            # (programs compile one at a time there for the same reason)
+            args.compile_stages = "at-once" if gpu_present else "in-turn"
         if args.method_axis == "auto":
             args.method_axis = "vmap" if gpu_present else "map"
         if args.programs == "auto":

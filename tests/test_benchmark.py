@@ -225,6 +225,13 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     assert "is corrupt or unreadable" in capsys.readouterr().err
 
 
+def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
+    base = ["--envs", "pointreach", "--preset", "tiny", "--out", "unused"]
+    assert benchmark.parse_args(base, gpu_present=True).compile_stages == "at-once"
+    assert benchmark.parse_args(base, gpu_present=False).compile_stages == "in-turn"
+    assert benchmark.parse_args(base + ["--compile-stages", "in-turn"], gpu_present=True).compile_stages == "in-turn"
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--envs", "racecar,mars"], "--envs: unknown env 'mars'; allowed: racecar, maze, halfcheetah"),
     (["--methods", "rnd"], "--methods: unknown method 'rnd'; allowed: expert, bc, dagger, lazy_dagger, "
@@ -237,6 +244,7 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
     (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),
     (["--bc-session", "row"], "--bc-session 'row': allowed: auto, derived, lane"),
+    (["--compile-stages", "both"], "--compile-stages 'both': allowed: auto, at-once, in-turn"),
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
     (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
      "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
