@@ -30,13 +30,13 @@ are those of the vmapped program (every lane stepping and fitting every member),
 from __future__ import annotations
 
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from experiments.runner import cli, presets
+from experiments.tools.floors import action_shape, bare_fit, bare_steps, timed
 from rnd_dagger_jax import gates, seed_keys
 from rnd_dagger_jax.config import ANY
 from rnd_dagger_jax.session import learner_of
@@ -68,16 +68,6 @@ def parse_args(argv):
     cli.check_positive("--seeds", args.seeds)
     cli.check_seed(args.seed)
     return args
-
-
-def timed(f, *a):
-    """``(output, first call s, second call s)``; the first call includes compilation."""
-    t = time.perf_counter()
-    jax.block_until_ready(f(*a))
-    first = time.perf_counter() - t
-    t = time.perf_counter()
-    out = jax.block_until_ready(f(*a))
-    return out, first, time.perf_counter() - t
 
 
 def main(argv=None) -> int:
@@ -136,23 +126,12 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
     ``episode_limit`` steps a wave, as many waves as the lane that took most episodes
     needed: an upper bound of the steps the waves ran (a wave stops once the round's end
     is known), so the ratio is a lower bound."""
-    import optax
     from rnd_dagger_jax import networks, rnd
 
     ro = session.rollout
     lanes = int(np.prod(steps.shape))  # methods x seeds
     n_envs, e = cfg.n_envs, cfg.n_eval_episodes
-    a_shape = jax.eval_shape(lambda s: ro.expert_act_fn()(s, jax.random.key(0)),
-                             ro.reset_batch(jax.random.key(0), 1)).shape[1:]
-
-    def bare_steps(batch: int, n_steps: int):
-        """Seconds of ``n_steps`` bare batched env steps at ``batch`` (zero actions)."""
-        def run(key):
-            s0 = ro.reset_batch(key, batch)
-            a = jnp.zeros((batch,) + a_shape, jnp.float32)
-            s, _ = jax.lax.scan(lambda s, _: (ro.step_batch(s, a), None), s0, None, length=n_steps)
-            return s.obs
-        return timed(jax.jit(run), jax.random.key(1))[2]
+    a_shape = action_shape(ro)
 
     if cfg.wave_width:  # B = 1; the batch is E episodes a lane, for whole waves
         waves = -(-int(episodes.max()) // cfg.wave_width)
@@ -161,37 +140,19 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
         seq = int(steps.max())
     executed = seq * lanes * n_envs
     labelled = int(steps.sum()) * (1 if cfg.wave_width else n_envs)
-    collect_floor = bare_steps(lanes * n_envs, seq)
-    eval_floor = bare_steps(lanes * e, cfg.eval_steps)
-
-    def bare_fit(net, in_size: int, out_size: int, members: int, lr: float, n_updates: int, batch: int):
-        """Seconds of a bare optax loop: ``lanes x members`` MLPs, ``n_updates`` Adam steps
-        of a squared error on a fixed ``[batch, in]`` array."""
-        opt = optax.adam(lr)
-        x = jax.random.normal(jax.random.key(2), (batch, in_size))
-        y = jnp.zeros((batch, out_size))
-
-        def fit(key):
-            params = jax.vmap(lambda k: net.init(k, x[0]))(jax.random.split(key, lanes * members))
-            def step(c, _):
-                p, o = c
-                g = jax.vmap(jax.grad(lambda q: jnp.mean((net.apply(q, x) - y) ** 2)))(p)
-                u, o = jax.vmap(opt.update)(g, o, p)
-                return (optax.apply_updates(p, u), o), None
-            (p, _), _ = jax.lax.scan(step, (params, jax.vmap(opt.init)(params)), None, length=n_updates)
-            return p
-        return timed(jax.jit(fit), jax.random.key(3))[2]
+    collect_floor = bare_steps(ro, lanes * n_envs, seq, a_shape)
+    eval_floor = bare_steps(ro, lanes * e, cfg.eval_steps, a_shape)
 
     obs_dim = state.stats.mean.shape[-1]
     lr = float(np.max(np.asarray(hp.bc_lr)))
     policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
-    bc_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, cfg.n_members, lr,
+    bc_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, lanes * cfg.n_members, lr,
                         cfg.bc_updates, cfg.bc_batch_size)
     rnd_floor = 0.0
     if gates.computes_rnd(cfg):
         _, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
         width = rnd.input_width(rnd.input_spec(cfg), obs_dim, cfg.history_length + 1)
-        rnd_floor = bare_fit(predictor, width, cfg.rnd_out, 1, float(np.max(np.asarray(hp.rnd_lr))),
+        rnd_floor = bare_fit(predictor, width, cfg.rnd_out, lanes, float(np.max(np.asarray(hp.rnd_lr))),
                              cfg.rnd_updates, cfg.rnd_batch_size)
     collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
     print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
