@@ -24,6 +24,7 @@ targets ask of the hardware. Nothing of the session runs: the figures are floors
 
 from __future__ import annotations
 
+import argparse
 import json
 import pathlib
 import sys
@@ -38,7 +39,9 @@ PRECISIONS = ("default", "float32", "tensorfloat32", "bfloat16")
 
 
 def parse_args(argv):
-    ap = cli.parser(__doc__, seeds=1)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])  # no seeds: nothing is drawn
+    ap.add_argument("--env", default="racecar")
+    ap.add_argument("--preset", default="quick")
     ap.add_argument("--method", default="rnd_dagger", help="whose sizes (members, BC) the lanes take")
     ap.add_argument("--lanes", default="8,56,224,896")
     ap.add_argument("--env-steps", type=int, default=200)
