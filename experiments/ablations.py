@@ -74,10 +74,9 @@ def parse_args(argv=None):
     p.add_argument("--evaluation", default="apart", help="apart or in-collection (as the benchmark's)")
     p.add_argument("--first-fit", default="auto", help="auto, shared or per-point (as the grid search's)")
     p.add_argument("--stop-after", type=float, default=None)
-    started = time.monotonic()
     a = p.parse_args(argv)
-    from experiments.runner.grid_runner import deadline_of
-    a.deadline = deadline_of(a.stop_after, started)
+    from experiments.runner.grid_runner import deadline_of, command_started
+    a.deadline = deadline_of(a.stop_after, command_started())
     a.envs = [e for e in a.env.split(",") if e]
     if not a.envs:
         raise ValueError("--env needs at least one name")
@@ -231,5 +230,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from experiments.runner.grid_runner import exit_process
-    exit_process(main())
+    from experiments.runner.grid_runner import run_main
+    run_main(main)

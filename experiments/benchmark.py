@@ -239,6 +239,7 @@ def load_choices(args):
     from experiments.runner import presets
     if args.defaults not in DEFAULTS:
         raise BadInput(f"--defaults {args.defaults!r}: allowed: {', '.join(DEFAULTS)}")
+    args.withheld = {}
     if args.defaults == "table4":
         return None, {}
     path = pathlib.Path(args.choices)
@@ -267,6 +268,19 @@ def load_choices(args):
                                f"the grid search chose {e}/{m} on ({path}); report on other seeds, or pass "
                                "--defaults table4")
             applied.setdefault(e, {})[m] = values
+    # the same tuning for every method of an env: where the grid has chosen for some of this
+    # run's tuned methods and not yet for others, all of them keep Table 4's values (said)
+    from experiments.runner.grids import GRID_METHODS
+    for e in list(applied):
+        tuned = [m for m in args.methods if m in GRID_METHODS]
+        missing = [m for m in tuned if m not in applied[e]]
+        if missing:
+            args.withheld[e] = {"chosen": sorted(applied.pop(e)), "not_chosen": missing}
+            print(f"note: {path} has the grid's choices for {e}/{', '.join(args.withheld[e]['chosen'])} "
+                  f"but none for {e}/{', '.join(missing)} at the {args.preset} preset: every method of {e} "
+                  "runs with Table 4's values, so that all get the same tuning (run the grid search for "
+                  "the others, or pass --methods with only the chosen ones)", file=sys.stderr)
+            choices = {**choices, e: {k: v for k, v in choices[e].items() if k != args.preset}}
     return choices, applied
 
 
@@ -1107,6 +1121,7 @@ def main(argv=None) -> int:
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())
     summary = {"preset": args.preset, "seeds": args.seeds, "first_seed": args.seed, "envs": args.envs,
                "defaults": args.defaults, "grid_choices": args.applied,
+               "grid_choices_withheld": args.withheld,
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,

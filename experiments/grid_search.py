@@ -72,7 +72,6 @@ def parse_args(argv=None):
                         "they fit alike), shared (an error where they do not) or per-point")
     p.add_argument("--stop-after", type=float, default=None,
                    help="seconds: start no chunk that would not finish within them (default: no limit)")
-    started = time.monotonic()
     a = p.parse_args(argv)
 
     a.envs = [e for e in a.env.split(",") if e]
@@ -100,9 +99,9 @@ def parse_args(argv=None):
     from experiments.benchmark import COMPILER_CHOICES
     if a.compiler_options not in COMPILER_CHOICES:
         raise ValueError(f"--compiler-options {a.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
-    from experiments.runner.grid_runner import deadline_of, session_flags
+    from experiments.runner.grid_runner import deadline_of, command_started, session_flags
     session_overrides = session_flags(a)
-    a.deadline = deadline_of(a.stop_after, started)
+    a.deadline = deadline_of(a.stop_after, command_started())
     for flag in ("max_lanes", "compile_workers", "devices"):
         v = getattr(a, flag)
         if v is not None and v < 1:
@@ -218,5 +217,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from experiments.runner.grid_runner import exit_process
-    exit_process(main())
+    from experiments.runner.grid_runner import run_main
+    run_main(main)

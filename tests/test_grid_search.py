@@ -189,6 +189,27 @@ def test_the_choice_reaches_the_benchmark_and_seeds_must_be_disjoint(finished, t
     assert args.applied == {}
 
 
+def test_a_choice_for_some_of_an_envs_methods_is_withheld_from_all(finished, tmp_path, capsys):
+    """The grid chose rnd_dagger only: a run with dagger beside it tunes neither (the same
+    tuning for every method), says so, and records it; rnd_dagger alone gets its choice."""
+    from experiments.runner import presets
+    path = finished / "choices.json"
+    bench = ["--envs", "pointreach", "--preset", "tiny", "--seeds", "2", "--choices", str(path),
+             "--out", str(tmp_path / "b")]
+    args = benchmark.parse_args(bench + ["--methods", "rnd_dagger,dagger"])
+    assert args.applied == {} and args.withheld == {
+        "pointreach": {"chosen": ["rnd_dagger"], "not_chosen": ["dagger"]}}
+    assert capsys.readouterr().err.strip() == (
+        f"note: {path} has the grid's choices for pointreach/rnd_dagger but none for pointreach/dagger at "
+        "the tiny preset: every method of pointreach runs with Table 4's values, so that all get the same "
+        "tuning (run the grid search for the others, or pass --methods with only the chosen ones)")
+    table4 = presets.method_settings("pointreach", "rnd_dagger", "tiny", args.overrides, None)
+    assert presets.method_settings("pointreach", "rnd_dagger", "tiny", args.overrides, args.choices) == table4
+    alone = benchmark.parse_args(bench + ["--methods", "rnd_dagger"])
+    assert alone.withheld == {} and alone.applied == {"pointreach": {"rnd_dagger": load(finished)["choice"]["values"]}}
+    assert presets.method_settings("pointreach", "rnd_dagger", "tiny", alone.overrides, alone.choices) != table4
+
+
 def test_kill_and_resume_gives_the_same_grid(finished, tmp_path, monkeypatch):
     out = tmp_path / "killed"
     seen = []
@@ -243,6 +264,39 @@ def test_stop_after_that_passes_while_compiling_runs_nothing(tmp_path, capsys):
     for t in threading.enumerate():  # the abandoned compilation, before the next test
         if t is not threading.current_thread() and t.name.startswith("ThreadPoolExecutor"):
             t.join()
+
+
+def test_stop_after_counts_from_the_process_start_under_python_m():
+    """A command started with ``python -m`` counts --stop-after from the process's start, its
+    imports included: a process that slept 1.5 s before asking is 1.5 s old."""
+    import subprocess
+    import sys
+    code = ("import time; time.sleep(1.5); from experiments.runner.grid_runner import process_started; "
+            "print(time.monotonic() - process_started())")
+    age = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert 1.5 <= age < 30.0
+    assert grid_runner.command_started() == pytest.approx(__import__("time").monotonic(), abs=0.5)  # in-process
+
+
+def test_an_interrupt_leaves_at_once_saying_what_is_kept(monkeypatch, capsys):
+    exits = []
+    monkeypatch.setattr(grid_runner, "_COMMAND_STARTED", None)
+
+    def leave(code):  # os._exit, which would end pytest too
+        exits.append(code)
+        raise SystemExit(code)
+
+    monkeypatch.setattr(grid_runner.os, "_exit", leave)
+
+    def interrupted():
+        assert grid_runner.command_started() == grid_runner._COMMAND_STARTED
+        raise KeyboardInterrupt
+
+    with pytest.raises(SystemExit):
+        grid_runner.run_main(interrupted)
+    assert exits == [grid_runner.EXIT_INTERRUPTED] == [130]
+    assert capsys.readouterr().err == (
+        "interrupted: every finished chunk is kept; rerun with --resume for the rest\n")
 
 
 def test_a_resume_may_add_envs_and_methods_but_nothing_else(tmp_path):
@@ -379,6 +433,27 @@ def test_a_chunk_is_estimated_from_its_combination_then_its_method_then_its_env(
     lazy.chunks = [lazy.point_ids]
     assert lazy.estimate_s() is None
     assert lazy.estimate_s(rnd.combinations) == min(min(t) for t in times)
+
+
+def test_a_chunk_started_on_another_methods_time_says_so(finished, tmp_path, capsys):
+    import collections
+    import time
+    rnd = method_grid(finished, "rnd_dagger")
+    for c in rnd.combinations:
+        c.plan(2, 1)
+    lazy = method_grid(tmp_path / "l", "lazy_dagger").combinations[0]
+    lazy.chunks, lazy.chunk_points, lazy.mesh, lazy.keys = [lazy.point_ids[:1]], 1, None, None
+    metrics = collections.namedtuple("Metrics", grid_runner.CURVE_FIELDS)  # a pytree, as the program's
+    lazy.exe = lambda hp, keys: (None, metrics(*[np.zeros((1, 2, 3))] * len(grid_runner.CURVE_FIELDS)))
+    est = min(min(c.finished_run_s()) for c in rnd.combinations)
+    assert lazy.run("cpu", time.monotonic() + 3600, rnd.combinations) == []
+    assert capsys.readouterr().out == (
+        f"  pointreach/lazy_dagger/000-000: starts on another method's chunk time ({est:.0f} s, the "
+        "shortest of pointreach's); it may run longer, past --stop-after\n")
+    assert lazy.chunk_path(0).exists()
+    capsys.readouterr()
+    lazy.chunks.append(lazy.point_ids[1:2])  # its own chunk has run now: said no more
+    assert lazy.run("cpu", time.monotonic() + 3600, rnd.combinations) == [] and capsys.readouterr().out == ""
 
 
 def test_a_planned_split_that_has_not_run_follows_a_lower_max_lanes(tmp_path, capsys):
