@@ -43,10 +43,10 @@ loop (``SessionConfig.eval_in_collection``: one batch of env steps for both); ``
 default) gives it a loop of its own. Both give the same sessions (to float rounding).
 ``--runs`` runs the compiled programs one after another (``in-turn``, the default: each once
 its init is compiled, the earliest built first among those ready) or all at once, one
-thread each, each starting once its init is compiled (``at-once``: on an accelerator that
-runs two executables side by side, or fills one's gaps with another's kernels, the wall
-falls from the sum of the runs towards the longest; ``experiments.tools.overlap`` measures
-whether it does). Both give the same sessions; at once, an interrupt stops every run
+thread each, each starting once its init is compiled (``at-once``: on a device that ran two
+executables side by side the wall would fall from the sum of the runs towards the longest;
+``experiments.tools.overlap`` measures whether it does, and one H100 does not: overlap 0.01,
+and the paper preset ran slower at once, BENCHMARKS.md). Both give the same sessions; at once, an interrupt stops every run
 at its next round, checkpointed, and ``--resume`` finishes them.
 Output: ``OUT/<env>/<method>/metrics.json``, ``OUT/table.md``, ``OUT/plots/``.
 """
