@@ -5,7 +5,9 @@
         [--resume] [--devices N] [--max-lanes N] [--stop-after SECONDS]
 
 Rows, per env, each a variant of a method's chosen hyperparameters (the grid search's
-choice for this env and preset where there is one, Table 4's otherwise; the table says which):
+choice for this env and preset where there is one, Table 4's otherwise; the table says which;
+where the grid has chosen for some of the three methods of an env and not for the others, all
+three keep Table 4's values, as in the benchmark, and a note says so):
 
 * Table 5: RND-DAgger; without MET (W = 0); with a smaller random network (hidden 32 and no
   hidden layer when the chosen one is larger, else hidden 16); with the history changed
@@ -108,6 +110,10 @@ def parse_args(argv=None):
     if not path.exists() and path.resolve() != DEFAULT_CHOICES.resolve():
         raise ValueError(f"--choices {path}: no such file")
     a.choices_data = json.loads(path.read_text()) if path.exists() else {}
+    # the same tuning for the three methods of an env (as the benchmark's): said where withheld
+    a.choices_data, a.withheld = presets.same_tuning(a.choices_data, a.envs, a.methods, a.preset, a.overrides)
+    for e, w in a.withheld.items():
+        print(presets.withheld_note(path, e, w, a.preset, "run the grid search for the others"), file=sys.stderr)
     used = set(range(a.seed, a.seed + a.seeds))
     for e in a.envs:
         for m, c in a.choices_data.get(e, {}).get(a.preset, {}).items():

@@ -251,6 +251,11 @@ def load_choices(args):
         choices = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise BadInput(f"--choices {path}: not a JSON file ({e})")
+    # the same tuning for every method of an env: where the grid has chosen for some of this
+    # run's tuned methods and not yet for others, all of them keep Table 4's values (said)
+    choices, args.withheld = presets.same_tuning(choices, args.envs, args.methods, args.preset, args.overrides)
+    for e, w in args.withheld.items():
+        print(presets.withheld_note(path, e, w, args.preset), file=sys.stderr)
     applied, ours = {}, set(seed_numbers(args))
     for e in args.envs:
         for m in args.methods:
@@ -268,19 +273,6 @@ def load_choices(args):
                                f"the grid search chose {e}/{m} on ({path}); report on other seeds, or pass "
                                "--defaults table4")
             applied.setdefault(e, {})[m] = values
-    # the same tuning for every method of an env: where the grid has chosen for some of this
-    # run's tuned methods and not yet for others, all of them keep Table 4's values (said)
-    from experiments.runner.grids import GRID_METHODS
-    for e in list(applied):
-        tuned = [m for m in args.methods if m in GRID_METHODS]
-        missing = [m for m in tuned if m not in applied[e]]
-        if missing:
-            args.withheld[e] = {"chosen": sorted(applied.pop(e)), "not_chosen": missing}
-            print(f"note: {path} has the grid's choices for {e}/{', '.join(args.withheld[e]['chosen'])} "
-                  f"but none for {e}/{', '.join(missing)} at the {args.preset} preset: every method of {e} "
-                  "runs with Table 4's values, so that all get the same tuning (run the grid search for "
-                  "the others, or pass --methods with only the chosen ones)", file=sys.stderr)
-            choices = {**choices, e: {k: v for k, v in choices[e].items() if k != args.preset}}
     return choices, applied
 
 

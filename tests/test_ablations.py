@@ -35,6 +35,22 @@ def test_met_rows_take_the_met_grids_w(tmp_path):
     assert ablations.rows("racecar", a)["lazy_dagger"][1] == ("Lazy-DAgger + MET", {"min_expert_time": 15})
 
 
+def test_a_choice_for_one_of_the_three_methods_is_withheld_from_all(tmp_path, capsys):
+    lazy = {"values": {"lazy_beta_h_factor": 3.0, "lazy_divider": 2.0}, "selection_seeds": [1000, 1001],
+            "grid": "small", "source": "x"}
+    a = args_for(tmp_path, "--env", "racecar", choices={"racecar": {"paper": {"lazy_dagger": lazy}}})
+    assert a.withheld == {"racecar": {"chosen": ["lazy_dagger"], "not_chosen": ["rnd_dagger", "ensemble_dagger"]}}
+    assert a.choices_data == {"racecar": {}}
+    assert capsys.readouterr().err.strip() == (
+        f"note: {tmp_path / 'choices.json'} has the grid's choices for racecar/lazy_dagger but none for "
+        "racecar/rnd_dagger, ensemble_dagger at the paper preset: every method of racecar runs with Table 4's "
+        "values, so that all get the same tuning (run the grid search for the others)")
+    from experiments.runner import presets
+    table4 = presets.method_settings("racecar", "lazy_dagger", "paper", a.overrides, None)
+    assert presets.method_settings("racecar", "lazy_dagger", "paper", a.overrides, a.choices_data) == table4
+    assert table4[1]["lazy_beta_h_factor"] != 3.0
+
+
 def test_reporting_on_the_selection_seeds_is_refused(tmp_path):
     met = {"values": {"min_expert_time": 15}, "selection_seeds": [3, 4], "grid": "met", "source": "x"}
     with pytest.raises(ValueError, match=r"seeds 3\.\.4 are seeds the grid search chose racecar/lazy_dagger\+met on"):

@@ -110,8 +110,13 @@ def test_every_chunk_records_its_device_and_jax(finished):
     for f in sorted((finished / "pointreach" / "rnd_dagger" / "chunks").glob("*-*.json")):
         rec = json.loads(f.read_text())
         assert (rec["device"], rec["jax_version"]) == (device, jax.__version__), f.name
+        assert rec["machine_probe"]["what"].startswith("timing.machine_probe: "), f.name
     g = load(finished)
     assert (g["device"], g["chunk_devices"], g["chunk_jax_versions"]) == (device, {device: 4}, {jax.__version__: 4})
+    probes = g["chunk_machine_probes"]  # the machine's speed beside each chunk's run_s: one probe a call
+    assert sorted(probes) == [f"pointreach/rnd_dagger/00{i}-00{j}" for i in (0, 1) for j in (0, 1)]
+    assert len({(p["compile_s"], p["run_s"]) for p in probes.values()}) == 1
+    assert all(0 < p["compile_s"] < 30 and 0 < p["run_s"] < 30 for p in probes.values())
     assert f"Chunks ran on: {device}; jax {jax.__version__}." in (finished / "table.md").read_text()
     assert grid_runner.describe_counts({"gpu: A": 3, "gpu: B": 1}) == "gpu: A (3 chunks); gpu: B (1 chunk)"
 

@@ -215,12 +215,16 @@ def chunk_provenance(combinations) -> dict:
     several)."""
     devices: Dict[str, int] = {}
     versions_: Dict[str, int] = {}
+    probes: Dict[str, dict] = {}
     for c in combinations:
         for j in range(len(c.chunks)):
             rec = json.loads(c.chunk_path(j).read_text())
             add_counts(devices, {rec.get("device", "unrecorded"): 1})
             add_counts(versions_, {rec.get("jax_version", "unrecorded"): 1})
-    return {"device": describe_counts(devices), "chunk_devices": devices, "chunk_jax_versions": versions_}
+            if "machine_probe" in rec:
+                probes[c.chunk_name(j)] = {k: rec["machine_probe"][k] for k in ("compile_s", "run_s")}
+    return {"device": describe_counts(devices), "chunk_devices": devices, "chunk_jax_versions": versions_,
+            "chunk_machine_probes": probes}
 
 
 def add_counts(into: Dict[str, int], counts: Dict[str, int]) -> None:
@@ -443,10 +447,11 @@ class Combination:
         env = [t for c in env_peers if c.mg.env == self.mg.env and c.chunks for t in c.finished_run_s()]
         return min(env) if env else None
 
-    def run(self, device: str, deadline: Optional[float] = None, env_peers: List["Combination"] = ()) -> List[str]:
+    def run(self, device: str, deadline: Optional[float] = None, env_peers: List["Combination"] = (),
+            probe: Optional[dict] = None) -> List[str]:
         """Run the chunks that lack a file; returns those not started because the deadline
         (``time.monotonic()`` seconds) would have come first (``estimate_s``), as ``missing``
-        names them."""
+        names them. ``probe``: this machine's ``timing.machine_probe``, kept in each chunk's file."""
         import jax
         from rnd_dagger_jax import sharding
         left_out = []
@@ -477,7 +482,8 @@ class Combination:
                 v = np.moveaxis(v, 2, 1)  # [points, K+1, seeds]
                 curves[f] = v.astype(float).tolist() if f == "task_performance" else v.astype(int).tolist()
             write_json(self.chunk_path(j), {"points": self.chunks[j], "curves": curves, "run_s": run_s,
-                                            "device": device, "jax_version": jax.__version__})
+                                            "device": device, "jax_version": jax.__version__,
+                                            **({"machine_probe": probe} if probe else {})})
             if after_chunk is not None:
                 after_chunk(self.name)
         return [self.chunk_name(j) for j in left_out]
@@ -559,6 +565,8 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
     if not todo:
         return []
     left: List[str] = []
+    from experiments.runner import timing
+    probe = timing.machine_probe()  # this machine's speed, kept beside each chunk's run_s
     workers = args.compile_workers or (1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1))
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers)
     for i, c in enumerate(todo):
@@ -579,17 +587,18 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
             if deadline is not None and time.monotonic() >= deadline:
                 left += c.missing()
                 continue
-            left += c.run(device, deadline, every)
+            left += c.run(device, deadline, every, probe)
             if c.mg.done():
                 on_done(c.mg)
-    except BaseException:  # Ctrl-C: leave at once (run_main), the finished chunks written
-        interrupted = True
+    except BaseException:  # Ctrl-C: a command (run_main) leaves at once, the finished chunks written
+        interrupted = _COMMAND_STARTED is not None
         raise
     finally:
         for f in pending:
             f.cancel()
-        # a compilation still running when the deadline came, or at an interrupt, is
-        # abandoned, not waited for
+        # a compilation still running when the deadline came, or at a command's interrupt, is
+        # abandoned, not waited for (called from other code, an interrupt waits for it: its
+        # thread would write the combination's meta file later)
         pool.shutdown(wait=deadline is None and not interrupted, cancel_futures=True)
     for f in pending:
         left += futures[f].missing()
@@ -775,5 +784,6 @@ def strip_timing(grid_json: dict) -> dict:
     g = dict(grid_json)
     g["combinations"] = [{k: v for k, v in c.items() if k != "timing"} for c in g["combinations"]]
     g.pop("device", None)
+    g.pop("chunk_machine_probes", None)
     return g
 

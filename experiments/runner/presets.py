@@ -273,6 +273,31 @@ def grid_choice(choices: Optional[dict], env: str, method: str, preset: str,
                                f"{seeds[0]}-{seeds[-1]} ({c.get('device', '?')})")
 
 
+def same_tuning(choices: Optional[dict], envs, methods, preset: str,
+                overrides: Optional[dict] = None) -> Tuple[Optional[dict], Dict[str, dict]]:
+    """Every tuned method of an env gets the same tuning: ``(choices, withheld)``, ``choices``
+    without an env's entries at ``preset`` where the grid has chosen (``grid_choice``) for some
+    of ``methods``' tuned ones (``grids.GRID_METHODS``) and not for others, so that all of
+    them keep Table 4's values; ``withheld``: ``{env: {"chosen": [...], "not_chosen": [...]}}``."""
+    from experiments.runner.grids import GRID_METHODS
+    withheld = {}
+    tuned = [m for m in methods if m in GRID_METHODS]
+    for e in envs:
+        chosen = [m for m in tuned if grid_choice(choices, e, m, preset, overrides)[0]]
+        if chosen and len(chosen) < len(tuned):
+            withheld[e] = {"chosen": chosen, "not_chosen": [m for m in tuned if m not in chosen]}
+            choices = {**choices, e: {k: v for k, v in choices[e].items() if k != preset}}
+    return choices, withheld
+
+
+def withheld_note(path, env: str, w: dict, preset: str,
+                  hint: str = "run the grid search for the others, or pass --methods with only the chosen ones") -> str:
+    """The line a command prints for ``same_tuning``'s ``withheld[env]``."""
+    return (f"note: {path} has the grid's choices for {env}/{', '.join(w['chosen'])} but none for "
+            f"{env}/{', '.join(w['not_chosen'])} at the {preset} preset: every method of {env} runs with "
+            f"Table 4's values, so that all get the same tuning ({hint})")
+
+
 def hyperparameter_sources(env: str, method: str, preset: Optional[str] = None,
                            choices: Optional[dict] = None, overrides: Optional[dict] = None) -> Dict[str, str]:
     """Field -> why its default is not Table 4's: ``OVERRIDES``, then the grid's choices."""
