@@ -26,4 +26,7 @@ timeout --signal=INT --kill-after=10 $left python3 -m experiments.grid_search --
 echo "grid.sh: exited with $? after $(( $(date +%s) - start )) s (3: stopped before the budget's end, resume for the rest)"
 kill $snap; wait $snap 2>/dev/null
 pack
+# the folder travels with the working tree: a call made before it is extracted starts afresh
+# (2026-12-22: a second call redid the first's DAgger grid so)
+echo "grid.sh: before the next call, extract here: tar xzf <files_at>/$name.tgz"
 return_cache
