@@ -64,6 +64,9 @@ def test_outputs_schema(finished):
     assert c["table4"] == {"history_length": 2, "lambda_factor": 2.0, "min_expert_time": 5}
     table = (finished / "table.md").read_text()
     assert "| pointreach | RND-DAgger | 4 (0) |" in table
+    perf = np.asarray(g["points"][c["point"]]["final"]["task_performance"])  # the row: mean ± std over seeds
+    assert "| task performance (mean ± std over seeds) |" in table
+    assert f"| {perf.mean():.3f} ± {perf.std():.3f} |" in table
     for name in ("heat_task_performance.png", "heat_context_switches.png"):
         assert (finished / "pointreach" / "rnd_dagger" / name).stat().st_size > 1000
     choices = json.loads((finished / "choices.json").read_text())

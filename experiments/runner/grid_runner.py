@@ -682,7 +682,7 @@ def table_markdown(results: List[dict]) -> str:
              "", "Chosen by the best mean final task performance; ties within one standard error "
              "broken by the lower total expert time, then by the better performance; points with a short round only when no "
              "point filled every quota.", "",
-             "| env | method | points (skipped) | chosen | Table 4 | task performance | switches | "
+             "| env | method | points (skipped) | chosen | Table 4 | task performance (mean ± std over seeds) | switches | "
              "total expert time | tied | full quotas |", "|---|---|---:|---|---|---:|---:|---:|---:|---|"]
     for r in results:
         c = r["choice"]
