@@ -168,6 +168,10 @@ def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[st
                for m in results}
     lines += ["", "Chosen values' sources (Table 4 where none is named): "
               + "; ".join(f"{m}: {s or 'Table 4'}" for m, s in sources.items()), ""]
+    w = getattr(args, "withheld", {}).get(env)
+    if w:  # the same tuning for the three methods (presets.same_tuning)
+        lines += [f"The grid's choices for {', '.join(w['chosen'])} were not applied: it has none for "
+                  f"{', '.join(w['not_chosen'])} on {env} yet, and every method gets the same tuning.", ""]
     return "\n".join(lines)
 
 

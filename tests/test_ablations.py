@@ -49,6 +49,10 @@ def test_a_choice_for_one_of_the_three_methods_is_withheld_from_all(tmp_path, ca
     table4 = presets.method_settings("racecar", "lazy_dagger", "paper", a.overrides, None)
     assert presets.method_settings("racecar", "lazy_dagger", "paper", a.overrides, a.choices_data) == table4
     assert table4[1]["lazy_beta_h_factor"] != 3.0
+    table = ablations.table_markdown("racecar", {}, {}, a)
+    assert ("The grid's choices for lazy_dagger were not applied: it has none for rnd_dagger, ensemble_dagger "
+            "on racecar yet, and every method gets the same tuning.") in table
+    assert "were not applied" not in ablations.table_markdown("maze", {}, {}, a)
 
 
 def test_reporting_on_the_selection_seeds_is_refused(tmp_path):
