@@ -276,6 +276,14 @@ def load_choices(args):
     return choices, applied
 
 
+def withheld_lines(args) -> str:
+    """What ``table.md`` says under its tables of the grid's choices this run left out
+    (``load_choices``: the same tuning for every method of an env); empty when none."""
+    return "".join(f"\nThe grid's choices for {e}/{', '.join(w['chosen'])} were not applied: it has none for "
+                   f"{e}/{', '.join(w['not_chosen'])} yet, and every method gets the same tuning "
+                   "(Table 4's values).\n" for e, w in getattr(args, "withheld", {}).items())
+
+
 def run_descriptor(args) -> dict:
     import jax
     return {"envs": args.envs, "methods": args.methods, "seeds": args.seeds, "first_seed": args.seed,
@@ -1107,7 +1115,7 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     # compilation alone: from the start of the pool until the last program was compiled
     compile_wall = max((p.compiled_at for p in todo), default=t_compile) - t_compile
-    (args.out / "table.md").write_text(report.table_markdown(results, args.preset))
+    (args.out / "table.md").write_text(report.table_markdown(results, args.preset) + withheld_lines(args))
     total = time.perf_counter() - t0
     by_program = {(p.env_name, tuple(p.methods)): results[(p.env_name, p.lead)] for p in programs}
     compile_s = sum(r.get("compile_time_s") or 0.0 for r in by_program.values())

@@ -213,7 +213,11 @@ def test_a_choice_for_some_of_an_envs_methods_is_withheld_from_all(finished, tmp
         "tuning (run the grid search for the others, or pass --methods with only the chosen ones)")
     table4 = presets.method_settings("pointreach", "rnd_dagger", "tiny", args.overrides, None)
     assert presets.method_settings("pointreach", "rnd_dagger", "tiny", args.overrides, args.choices) == table4
+    assert benchmark.withheld_lines(args) == (  # under table.md's tables
+        "\nThe grid's choices for pointreach/rnd_dagger were not applied: it has none for pointreach/dagger "
+        "yet, and every method gets the same tuning (Table 4's values).\n")
     alone = benchmark.parse_args(bench + ["--methods", "rnd_dagger"])
+    assert benchmark.withheld_lines(alone) == ""
     assert alone.withheld == {} and alone.applied == {"pointreach": {"rnd_dagger": load(finished)["choice"]["values"]}}
     assert presets.method_settings("pointreach", "rnd_dagger", "tiny", alone.overrides, alone.choices) != table4
 
