@@ -464,8 +464,8 @@ class Combination:
                 continue
             if deadline is not None and est is not None and not any(
                     c.finished_run_s() for c in self.mg.combinations if c.chunks):
-                # said: on the H100 (2026-12-22), HalfCheetah's first Lazy-DAgger chunk ran
-                # 284 s against DAgger's 112 s, and the call's timeout killed it
+                # said: on the H100 (2026-12-22), HalfCheetah's Lazy-DAgger chunk runs 284 s
+                # against DAgger's 112 s; a call was killed at its timeout, most likely in it
                 print(f"  {self.chunk_name(j)}: starts on another method's chunk time ({est:.0f} s, the "
                       f"shortest of {self.mg.env}'s); it may run longer, past --stop-after", flush=True)
             hp = self.chunk_hp(j)
