@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pathlib
 import sys
-from typing import Dict, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -291,27 +291,61 @@ def load_results(run_dir: pathlib.Path) -> Dict[Tuple[str, str], dict]:
     return out
 
 
+def split_spec(spec) -> Tuple[pathlib.Path, Optional[List[str]]]:
+    """``DIR`` -> (DIR, None); ``DIR:ENV[,ENV]`` -> (DIR, [ENV, ...]), each env a known one."""
+    text = str(spec)
+    if ":" not in text:
+        return pathlib.Path(text), None
+    folder, envs = text.rsplit(":", 1)
+    taken = [e for e in envs.split(",") if e]
+    known = presets.ENVS + presets.TEST_ENVS
+    bad = [e for e in taken if e not in known]
+    if not taken or bad:
+        raise ValueError(f"{text}: after ':' give envs of {', '.join(known)}"
+                         + (f" (got {', '.join(map(repr, bad))})" if bad else " (got none)"))
+    return pathlib.Path(folder), taken
+
+
 def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
     """Gather runs of one preset made apart (one env per device call, say) into ``out``:
     their metrics and traces, a ``run.json`` and ``summary.json`` that name the parts, then
-    the table and plots of the whole."""
+    the table and plots of the whole.
+
+    A folder given as ``DIR:ENV[,ENV]`` brings only those envs' sessions (an env rerun
+    elsewhere, say, with other choices). Its run times cover envs left out, so they are not
+    added up: ``summary.json`` lists such a folder under ``parts_with_envs_left_out``, with
+    the envs taken, and gives no total."""
     import json
     import shutil
     out = pathlib.Path(out)
-    if any(pathlib.Path(d).resolve() == out.resolve() for d in run_dirs):
+    specs = [split_spec(d) for d in run_dirs]
+    if any(d.resolve() == out.resolve() for d, _ in specs):
         raise ValueError(f"--out {out} is one of the folders to merge; choose another --out")
-    results, runs, summaries, without = {}, [], [], []
-    for d in map(pathlib.Path, run_dirs):
+    results, runs, summaries, without, left_out = {}, [], [], [], []
+    for d, taken in specs:
         part = load_results(d)
         if not part:
             raise ValueError(f"{d} holds no <env>/<method>/metrics.json")
+        held = list(dict.fromkeys(e for e, _ in part))
+        if taken is not None:
+            missing = [e for e in taken if e not in held]
+            if missing:
+                raise ValueError(f"{d} holds no sessions of {', '.join(map(repr, missing))}; "
+                                 f"it holds: {', '.join(held)}")
+            part = {k: v for k, v in part.items() if k[0] in taken}
+        partial = taken is not None and len(taken) < len(held)
         clash = sorted(set(part) & set(results))
         if clash:
             raise ValueError(f"{d} repeats sessions of an earlier folder: {clash}")
         results.update(part)
         r = json.loads((d / "run.json").read_text())
-        runs.extend(r.get("parts", [r]))  # a merged folder counts as its parts
-        if (d / "summary.json").exists():
+        for one in r.get("parts", [r]):  # a merged folder counts as its parts
+            if partial:
+                one = {**one, "envs": [e for e in one["envs"] if e in taken], "envs_taken_from": str(d)}
+            runs.append(one)
+        if partial:
+            left_out.append({"folder": str(d), "envs_taken": list(taken)})
+        elif (d / "summary.json").exists():
             summaries.append(json.loads((d / "summary.json").read_text()))
             without += summaries[-1].get("parts_without_summary", [])
         else:
@@ -343,8 +377,8 @@ def merge(run_dirs, out: pathlib.Path) -> Dict[Tuple[str, str], dict]:
         t["wall_time_s"] += sm["wall_time_s"]
         t["compile_time_s"] += sm.get("compile_time_s", 0.0)
     summary = {"merged_from": [str(d) for d in run_dirs], "parts": parts, "by_device": by_device,
-               "parts_without_summary": without}
-    if len(by_device) == 1 and not summary["parts_without_summary"]:
+               "parts_without_summary": without, "parts_with_envs_left_out": left_out}
+    if len(by_device) == 1 and not without and not left_out:
         summary.update(next(iter(by_device.values())))
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     write_all(out, results, presets_used.pop())
@@ -355,7 +389,7 @@ def main(argv=None) -> int:
     import argparse
     p = argparse.ArgumentParser(prog="python -m experiments.report",
                                 description="Merge benchmark runs of one preset and write their table and plots.")
-    p.add_argument("runs", nargs="+", help="benchmark output folders")
+    p.add_argument("runs", nargs="+", help="benchmark output folders; DIR:ENV[,ENV] takes only those envs' sessions")
     p.add_argument("--out", required=True, help="folder of the merged run")
     args = p.parse_args(argv)
     try:

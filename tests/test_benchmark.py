@@ -658,3 +658,38 @@ def test_runs_at_once_stop_at_their_next_round_when_interrupted(monkeypatch):
     with pytest.raises(RuntimeError, match="^broken: out of memory$"):
         benchmark.run_at_once([types.SimpleNamespace(name="broken"), types.SimpleNamespace(name="c")], run_program)
     assert rounds == {"broken": 200, "c": 200}
+
+
+def test_merge_takes_only_the_envs_named(finished, tmp_path):
+    """``DIR:ENV`` brings one env of a folder; its times (which cover the rest) are not added."""
+    import shutil
+    from experiments import report
+    two = tmp_path / "two"
+    shutil.copytree(finished, two)
+    for m in ("expert", "bc", "rnd_dagger"):  # the same sessions, labelled as a second env
+        shutil.copytree(finished / "pointreach" / m, two / "racecar" / m)
+        path = two / "racecar" / m / "metrics.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "env": "racecar"}))
+    run = json.loads((two / "run.json").read_text())
+    (two / "run.json").write_text(json.dumps({**run, "envs": ["pointreach", "racecar"]}))
+    out = tmp_path / "one"
+    results = report.merge([f"{two}:pointreach"], out)
+    assert sorted(results) == [("pointreach", m) for m in ("bc", "expert", "rnd_dagger")]
+    assert not (out / "racecar").exists()
+    assert (out / "table.md").read_text() == (finished / "table.md").read_text()
+    merged = json.loads((out / "run.json").read_text())
+    assert merged["envs"] == ["pointreach"] and merged["parts"][0]["envs"] == ["pointreach"]
+    assert merged["parts"][0]["envs_taken_from"] == str(two)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "wall_time_s" not in summary and summary["parts"] == []
+    assert summary["parts_with_envs_left_out"] == [{"folder": str(two), "envs_taken": ["pointreach"]}]
+    # every env of the folder named: its times add up as before
+    whole = report.merge([f"{finished}:pointreach"], tmp_path / "whole")
+    assert sorted(whole) == sorted(results)
+    assert json.loads((tmp_path / "whole" / "summary.json").read_text())["wall_time_s"] == \
+        json.loads((finished / "summary.json").read_text())["wall_time_s"]
+    with pytest.raises(ValueError, match=f"^{two} holds no sessions of 'maze'; it holds: pointreach, racecar$"):
+        report.merge([f"{two}:maze"], tmp_path / "none")
+    assert report.main([f"{two}:nowhere", "--out", str(tmp_path / "bad")]) == 2
+    with pytest.raises(ValueError, match=r"after ':' give envs of racecar, maze, halfcheetah, .* \(got 'nowhere'\)$"):
+        report.merge([f"{two}:nowhere"], tmp_path / "bad")
