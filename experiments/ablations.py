@@ -21,8 +21,10 @@ three keep Table 4's values, as in the benchmark, and a note says so):
 
 All variants of one method and static shape run in one compiled program (points x seeds,
 ``experiments/runner/grid_runner.py``), each finished chunk kept for ``--resume``. Output:
-``OUT/<env>/<method>/grid.json`` (every row's curves), ``OUT/<env>_ablations.md`` and
-``OUT/<env>_ablations.png`` (task performance and context switches against dataset size).
+``OUT/<env>/<method>/grid.json`` (every row's curves), ``OUT/<env>_ablations.md`` (every
+row at the last iteration, then at one dataset size by the benchmark's rule, as a row without
+MET may stop short of its quotas) and ``OUT/<env>_ablations.png`` (task performance and
+context switches against dataset size).
 ``--stop-after S`` starts no chunk that would not finish within S seconds and exits with
 code 3 (no tables yet) naming the chunks left, as ``experiments.grid_search`` does.
 """
@@ -164,6 +166,7 @@ def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[st
             lines.append(f"| {label} | {report.fmt(perf.mean(), 'task_performance', env)} ± "
                          f"{report.fmt(perf.std(), 'task_performance', env)} | {sw.mean():.0f} ± {sw.std():.0f} | "
                          f"{et.mean():.0f} ± {et.std():.0f} | {ds.mean():.0f} | {p['short_rounds']} | {pp} | {ps} |")
+    lines += equal_size_lines(env, results, labels)
     sources = {m: presets.hyperparameter_sources(env, m, args.preset, args.choices_data, args.overrides)
                for m in results}
     lines += ["", "Chosen values' sources (Table 4 where none is named): "
@@ -173,6 +176,32 @@ def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[st
         lines += [f"The grid's choices for {', '.join(w['chosen'])} were not applied: it has none for "
                   f"{', '.join(w['not_chosen'])} on {env} yet, and every method gets the same tuning.", ""]
     return "\n".join(lines)
+
+
+def equal_size_lines(env: str, results: Dict[str, dict], labels: Dict[str, List[str]]) -> List[str]:
+    """Every row at one dataset size, by the benchmark's rule (``report.common_size``): the
+    smallest final size among the rows that added at least one round's T in every seed; a
+    row that did not (a round cut at the step cap, as without MET) is read at its last
+    value and says so. The last-iteration table above compares rows at their own sizes."""
+    from experiments import report
+    rows = [(label, p["curves"], res["samples_per_iteration"])
+            for m, res in results.items() for p, label in zip(res["points"], labels[m])]
+    if not rows:
+        return []
+    final = {i: float(np.min(np.asarray(cv["dataset_size"])[-1])) for i, (_, cv, _) in enumerate(rows)}
+    start = {i: float(np.max(np.asarray(cv["dataset_size"])[0])) for i, (_, cv, _) in enumerate(rows)}
+    size = report.common_size(final, start, {i: t for i, (_, _, t) in enumerate(rows)})
+    lines = ["", f"At equal dataset size, {size:.0f} (each seed's curve read there, linearly between rounds; "
+             "mean ± std over seeds):", "",
+             "| row | task performance | context switches | total expert time |", "|---|---:|---:|---:|"]
+    for i, (label, cv, _) in enumerate(rows):
+        perf, sw, et = (report.at_size(cv["dataset_size"], cv[f], size)
+                        for f in ("task_performance", "context_switches", "total_expert_time"))
+        reached = "" if final[i] >= size else f" (reached only {final[i]:.0f}: its last value)"
+        lines.append(f"| {label}{reached} | {report.fmt(perf.mean(), 'task_performance', env)} ± "
+                     f"{report.fmt(perf.std(), 'task_performance', env)} | {sw.mean():.0f} ± {sw.std():.0f} | "
+                     f"{et.mean():.0f} ± {et.std():.0f} |")
+    return lines
 
 
 def plot(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], path: pathlib.Path) -> None:

@@ -156,12 +156,26 @@ def protocol_markdown(results, envs, methods) -> list:
          "and seeds; not counted as finished): " + "; ".join(cut) + "."] if cut else [])
 
 
+def at_size(sizes, values, size: float) -> np.ndarray:
+    """Per seed: ``values`` ``[K+1, seeds]`` read at dataset size ``size`` along each seed's
+    curve of ``sizes`` (linear between rounds; a seed that stopped below it: its last value)."""
+    x, y = np.asarray(sizes, float), np.asarray(values, float)
+    return np.asarray([np.interp(size, x[:, j], y[:, j]) for j in range(x.shape[1])])
+
+
 def _at_size(result: dict, field: str, size: float) -> np.ndarray:
     """Per seed: ``field`` interpolated at dataset size ``size`` along the seed's curve."""
     its = result["iterations"]
-    x = np.asarray([it["dataset_size"] for it in its], float)  # [K+1, seeds]
-    y = np.asarray([it[field] for it in its], float)
-    return np.asarray([np.interp(size, x[:, j], y[:, j]) for j in range(x.shape[1])])
+    return at_size([it["dataset_size"] for it in its], [it[field] for it in its], size)
+
+
+def common_size(final: dict, start: dict, quota: dict) -> float:
+    """The equal dataset size of curves keyed alike in the three dicts (each one's smallest
+    final size over seeds, its largest first size, its quota T): the smallest final size
+    among those that added at least one T in every seed (one that did not would pin every
+    curve to D0), of all of them when none did."""
+    setting = [k for k in final if final[k] >= start[k] + quota[k]] or list(final)
+    return min(final[k] for k in setting)
 
 
 def equal_size_markdown(results, envs, methods) -> list:
@@ -182,8 +196,7 @@ def equal_size_markdown(results, envs, methods) -> list:
         final = {m: float(np.min(last(results[(env, m)], "dataset_size"))) for m in got}
         start = {m: float(np.max(results[(env, m)]["iterations"][0]["dataset_size"])) for m in got}
         quota = {m: results[(env, m)]["config"].get("samples_per_iteration") or 0 for m in got}
-        setting = [m for m in got if final[m] >= start[m] + quota[m]] or got
-        size = min(final[m] for m in setting)
+        size = common_size(final, start, quota)
         lines += [f"**{env}** at dataset size {size:.0f}:", "",
                   "| method | task performance | context switches | total expert time |", "|---|---|---:|---:|"]
         for m in got:

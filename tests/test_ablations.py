@@ -89,3 +89,23 @@ def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
         assert f"| {label} |" in table and f"{sum(sw) / 2:.0f} ± " in table
     assert (out / "pointreach_ablations.png").stat().st_size > 1000
     assert ablations.main(argv) == 2 and "already holds a grid search" in capsys.readouterr().err
+
+
+def test_the_rows_are_read_at_one_dataset_size_by_the_benchmarks_rule():
+    """Rows at their own final sizes are not comparable: the table reads every row at the
+    smallest final size among those that added one round's T in every seed (here B's 30; C
+    added less and is read at its last value, which it says)."""
+    def point(sizes, perf, switches):
+        return {"curves": {"dataset_size": sizes, "task_performance": perf, "context_switches": switches,
+                           "total_expert_time": [[s - 10 for s in r] for r in sizes]}}
+    a = point([[10, 10], [30, 30], [50, 50]], [[0, 0], [0.5, 0.5], [1, 1]], [[0, 0], [4, 6], [8, 12]])
+    b = point([[10, 10], [30, 25], [35, 30]], [[0, 0], [0.2, 0.4], [0.6, 0.8]], [[0, 0], [2, 2], [3, 4]])
+    c = point([[10, 10], [15, 12], [20, 14]], [[0, 0], [0.1, 0.1], [0.3, 0.3]], [[0, 0], [1, 1], [2, 2]])
+    results = {"rnd_dagger": {"samples_per_iteration": 20, "points": [a, b]},
+               "lazy_dagger": {"samples_per_iteration": 20, "points": [c]}}
+    lines = ablations.equal_size_lines("racecar", results, {"rnd_dagger": ["A", "B"], "lazy_dagger": ["C"]})
+    assert lines[1].startswith("At equal dataset size, 30 (")
+    assert lines[-3:] == ["| A | 0.500 ± 0.000 | 5 ± 1 | 20 ± 0 |",
+                          "| B | 0.500 ± 0.300 | 3 ± 1 | 20 ± 0 |",
+                          "| C (reached only 14: its last value) | 0.300 ± 0.000 | 2 ± 0 | 7 ± 3 |"]
+    assert ablations.equal_size_lines("racecar", {}, {}) == []
