@@ -2,7 +2,7 @@
 
     python -m experiments.ablations [--env racecar,maze,halfcheetah] [--preset paper|quick|tiny]
         [--seeds 8] [--seed 0] [--choices experiments/grid_choices.json] [--out results/ablations-PRESET]
-        [--resume] [--devices N] [--max-lanes N] [--stop-after SECONDS]
+        [--resume] [--devices N] [--max-lanes N] [--stop-after SECONDS] [--tables-only]
 
 Rows, per env, each a variant of a method's chosen hyperparameters (the grid search's
 choice for this env and preset where there is one, Table 4's otherwise; the table says which;
@@ -27,6 +27,9 @@ MET may stop short of its quotas) and ``OUT/<env>_ablations.png`` (task performa
 context switches against dataset size).
 ``--stop-after S`` starts no chunk that would not finish within S seconds and exits with
 code 3 (no tables yet) naming the chunks left, as ``experiments.grid_search`` does.
+``--tables-only`` writes the tables and curves again from ``--out``'s finished ``grid.json``
+files, on any machine and jax version, running nothing (their preset, seeds and rows must be
+those the other arguments make).
 """
 
 from __future__ import annotations
@@ -78,6 +81,9 @@ def parse_args(argv=None):
     p.add_argument("--evaluation", default="apart", help="apart or in-collection (as the benchmark's)")
     p.add_argument("--first-fit", default="auto", help="auto, shared or per-point (as the grid search's)")
     p.add_argument("--stop-after", type=float, default=None)
+    p.add_argument("--tables-only", action="store_true",
+                   help="write the tables and curves from --out's finished grid.json files, running nothing "
+                        "(on any machine or jax version)")
     a = p.parse_args(argv)
     from experiments.runner.grid_runner import deadline_of, command_started
     a.deadline = deadline_of(a.stop_after, command_started())
@@ -225,11 +231,43 @@ def plot(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], path:
     plt.close(fig)
 
 
+def finished_results(env: str, plan: Dict[str, List[Tuple[str, dict]]], args) -> Dict[str, dict]:
+    """``--tables-only``: each method's ``grid.json`` in ``--out``, refused (ValueError) when
+    missing or when its preset, seeds or rows are not those these arguments make."""
+    out = {}
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    for m, rws in plan.items():
+        path = args.out / env / m / "grid.json"
+        if not path.exists():
+            raise ValueError(f"--tables-only: {path} is missing; run the ablations (--resume) to finish it")
+        res = json.loads(path.read_text())
+        want = {"preset": args.preset, "seed_numbers": seeds, "labels": [label for label, _ in rws]}
+        diff = [k for k, v in want.items() if res.get(k) != v]
+        if diff:
+            raise ValueError(f"--tables-only: {path} differs from these arguments in {', '.join(diff)} "
+                             f"({'; '.join(f'{k}: {res.get(k)!r} there, {want[k]!r} here' for k in diff)})")
+        out[m] = res
+    return out
+
+
+def write_tables(env: str, results: Dict[str, dict], plan: Dict[str, List[Tuple[str, dict]]], args) -> None:
+    labels = {m: [label for label, _ in r] for m, r in plan.items()}
+    (args.out / f"{env}_ablations.md").write_text(table_markdown(env, results, labels, args))
+    plot(env, results, labels, args.out / f"{env}_ablations.png")
+    print((args.out / f"{env}_ablations.md").read_text())
+
+
 def main(argv=None) -> int:
     from experiments.runner import grid_runner
     from experiments.grid_search import check_out
     try:
         args = parse_args(argv)
+        if args.tables_only:
+            plans = {e: rows(e, args) for e in args.envs}
+            done = {e: finished_results(e, plan, args) for e, plan in plans.items()}
+            for e, plan in plans.items():
+                write_tables(e, done[e], plan, args)
+            return 0
         run = {**grid_runner.run_descriptor(args), "choices": {e: args.choices_data.get(e, {}).get(args.preset, {})
                                                                for e in args.envs}}
         run = check_out(args, run)
@@ -259,11 +297,7 @@ def main(argv=None) -> int:
               f"chunks not started ({', '.join(left)}); rerun with --resume for the rest", flush=True)
         return EXIT_STOPPED
     for e, plan in plans.items():
-        results = {m: done[(e, m)] for m in plan}
-        labels = {m: [label for label, _ in r] for m, r in plan.items()}
-        (args.out / f"{e}_ablations.md").write_text(table_markdown(e, results, labels, args))
-        plot(e, results, labels, args.out / f"{e}_ablations.png")
-        print((args.out / f"{e}_ablations.md").read_text())
+        write_tables(e, {m: done[(e, m)] for m in plan}, plan, args)
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0
 

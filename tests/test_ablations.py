@@ -89,6 +89,23 @@ def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
         assert f"| {label} |" in table and f"{sum(sw) / 2:.0f} ± " in table
     assert (out / "pointreach_ablations.png").stat().st_size > 1000
     assert ablations.main(argv) == 2 and "already holds a grid search" in capsys.readouterr().err
+    # the tables again from the finished grid.json files, running nothing (a run made under
+    # another jax version: what --resume refuses); refused where the rows or seeds differ
+    (out / "pointreach_ablations.md").unlink()
+    marker = json.loads((out / "grid_run.json").read_text())
+    (out / "grid_run.json").write_text(json.dumps({**marker, "jax_version": "0.0.1"}))
+    assert ablations.main(argv + ["--tables-only"]) == 0
+    assert (out / "pointreach_ablations.md").read_text() == table
+    capsys.readouterr()
+    path = out / "pointreach" / "rnd_dagger" / "grid.json"
+    assert ablations.main([a if a != "2" else "3" for a in argv] + ["--tables-only"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: --tables-only: {path} differs from these arguments in seed_numbers "
+        "(seed_numbers: [0, 1] there, [0, 1, 2] here)")
+    path.unlink()
+    assert ablations.main(argv + ["--tables-only"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: --tables-only: {path} is missing; run the ablations (--resume) to finish it")
 
 
 def test_the_rows_are_read_at_one_dataset_size_by_the_benchmarks_rule():
