@@ -203,10 +203,7 @@ def equal_size_lines(env: str, results: Dict[str, dict], labels: Dict[str, List[
     for i, (label, cv, _) in enumerate(rows):
         perf, sw, et = (report.at_size(cv["dataset_size"], cv[f], size)
                         for f in ("task_performance", "context_switches", "total_expert_time"))
-        reached = "" if final[i] >= size else f" (reached only {final[i]:.0f}: its last value)"
-        lines.append(f"| {label}{reached} | {report.fmt(perf.mean(), 'task_performance', env)} ± "
-                     f"{report.fmt(perf.std(), 'task_performance', env)} | {sw.mean():.0f} ± {sw.std():.0f} | "
-                     f"{et.mean():.0f} ± {et.std():.0f} |")
+        lines.append(report.size_row(label, env, final[i], size, perf, sw, et))
     return lines
 
 

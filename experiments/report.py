@@ -178,6 +178,15 @@ def common_size(final: dict, start: dict, quota: dict) -> float:
     return min(final[k] for k in setting)
 
 
+def size_row(name: str, env: str, reached: float, size: float, perf, switches, expert_time) -> str:
+    """A row of an equal-size table: per-seed values read at ``size`` (``switches`` None: "-"),
+    the name saying when the curve reached only ``reached`` (its last value)."""
+    short = "" if reached >= size else f" (reached only {reached:.0f}: its last value)"
+    sw = "-" if switches is None else f"{switches.mean():.0f} ± {switches.std():.0f}"
+    return (f"| {name}{short} | {fmt(perf.mean(), 'task_performance', env)} ± {fmt(perf.std(), 'task_performance', env)}"
+            f" | {sw} | {expert_time.mean():.0f} ± {expert_time.std():.0f} |")
+
+
 def equal_size_markdown(results, envs, methods) -> list:
     """The collecting methods at the same dataset size, per env: the largest size every one
     of them reached (in every seed), each curve read there (linear between rounds). A method
@@ -202,10 +211,7 @@ def equal_size_markdown(results, envs, methods) -> list:
         for m in got:
             r = results[(env, m)]
             perf, cs, tet = (_at_size(r, f, size) for f in ("task_performance", "context_switches", "total_expert_time"))
-            sw = "-" if m == "dagger" else f"{cs.mean():.0f} ± {cs.std():.0f}"
-            reached = "" if final[m] >= size else f" (reached only {final[m]:.0f}: its last value)"
-            lines.append(f"| {presets.METHOD_NAMES[m]}{reached} | {fmt(perf.mean(), 'task_performance', env)} ± "
-                         f"{fmt(perf.std(), 'task_performance', env)} | {sw} | {tet.mean():.0f} ± {tet.std():.0f} |")
+            lines.append(size_row(presets.METHOD_NAMES[m], env, final[m], size, perf, None if m == "dagger" else cs, tet))
         lines.append("")
         any_row = True
     return lines if any_row else []
