@@ -28,8 +28,8 @@ context switches against dataset size).
 ``--stop-after S`` starts no chunk that would not finish within S seconds and exits with
 code 3 (no tables yet) naming the chunks left, as ``experiments.grid_search`` does.
 ``--tables-only`` writes the tables and curves again from ``--out``'s finished ``grid.json``
-files, on any machine and jax version, running nothing (their preset, seeds and rows must be
-those the other arguments make).
+files, on any machine and jax version, running nothing (their preset, seeds, evaluation, rows
+and grid choices must be those the other arguments make).
 """
 
 from __future__ import annotations
@@ -230,19 +230,29 @@ def plot(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], path:
 
 def finished_results(env: str, plan: Dict[str, List[Tuple[str, dict]]], args) -> Dict[str, dict]:
     """``--tables-only``: each method's ``grid.json`` in ``--out``, refused (ValueError) when
-    missing or when its preset, seeds or rows are not those these arguments make."""
+    missing or when its preset, seeds, evaluation, rows or the chosen values they vary (the
+    run's ``grid_run.json``) are not those these arguments make."""
     out = {}
     seeds = list(range(args.seed, args.seed + args.seeds))
+    marker = args.out / "grid_run.json"
+    run = json.loads(marker.read_text()) if marker.exists() else {}
+    chosen_then = run.get("choices", {}).get(env)
+    chosen_now = args.choices_data.get(env, {}).get(args.preset, {})
+    if chosen_then != chosen_now:
+        raise ValueError(f"--tables-only: {marker} ran {env} with other grid choices than --choices has now "
+                         f"({sorted(chosen_then or {})} there, {sorted(chosen_now)} here); pass the --choices it ran with")
     for m, rws in plan.items():
         path = args.out / env / m / "grid.json"
         if not path.exists():
             raise ValueError(f"--tables-only: {path} is missing; run the ablations (--resume) to finish it")
         res = json.loads(path.read_text())
-        want = {"preset": args.preset, "seed_numbers": seeds, "labels": [label for label, _ in rws]}
-        diff = [k for k, v in want.items() if res.get(k) != v]
+        want = {"preset": args.preset, "seed_numbers": seeds, "evaluation": args.evaluation,
+                "labels": [label for label, _ in rws], "values": [v for _, v in rws]}
+        have = {**res, "evaluation": res.get("evaluation", "apart"), "values": [p["values"] for p in res["points"]]}
+        diff = [k for k, v in want.items() if have.get(k) != v]
         if diff:
             raise ValueError(f"--tables-only: {path} differs from these arguments in {', '.join(diff)} "
-                             f"({'; '.join(f'{k}: {res.get(k)!r} there, {want[k]!r} here' for k in diff)})")
+                             f"({'; '.join(f'{k}: {have.get(k)!r} there, {want[k]!r} here' for k in diff)})")
         out[m] = res
     return out
 

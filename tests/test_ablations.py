@@ -102,6 +102,19 @@ def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err.strip() == (
         f"error: --tables-only: {path} differs from these arguments in seed_numbers "
         "(seed_numbers: [0, 1] there, [0, 1, 2] here)")
+    assert ablations.main(argv + ["--tables-only", "--evaluation", "in-collection"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: --tables-only: {path} differs from these arguments in evaluation "
+        "(evaluation: 'apart' there, 'in-collection' here)")
+    chosen = {m: {"values": v, "selection_seeds": [1000, 1001], "grid": "small", "source": "x"} for m, v in (
+        ("rnd_dagger", {"lambda_factor": 2.0}), ("lazy_dagger", {"lazy_divider": 2.0}),
+        ("ensemble_dagger", {"ensemble_tau_factor": 3.0}))}
+    (tmp_path / "chosen.json").write_text(json.dumps({"pointreach": {"tiny": chosen}}))
+    other = [a if a != str(tmp_path / "c.json") else str(tmp_path / "chosen.json") for a in argv]
+    assert ablations.main(other + ["--tables-only"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: --tables-only: {out / 'grid_run.json'} ran pointreach with other grid choices than --choices "
+        "has now ([] there, ['ensemble_dagger', 'lazy_dagger', 'rnd_dagger'] here); pass the --choices it ran with")
     path.unlink()
     assert ablations.main(argv + ["--tables-only"]) == 2
     assert capsys.readouterr().err.strip() == (
