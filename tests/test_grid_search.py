@@ -75,6 +75,22 @@ def test_outputs_schema(finished):
     assert entry["grid"] == "small" and entry["zero_factors"] == "off"
 
 
+def test_heat_maps_follow_the_axes_the_grid_varies(tmp_path):
+    """The ``met`` grid varies W alone, not Lazy-DAgger's two main axes: its map is over W
+    (2026-12-23: the map asked for beta_H and the grid stopped after its first method); a grid
+    of one point draws none."""
+    def result(axes):
+        points = [{"values": {"min_expert_time": w}, "final": {"task_performance": [w, w + 1.0],
+                                                               "context_switches": [10.0 / w] * 2}}
+                  for w in axes.get("min_expert_time", [5])]
+        return {"env": "pointreach", "method": "lazy_dagger", "axes": axes, "points": points,
+                "choice": {"values": points[-1]["values"]}}
+    paths = grid_runner.heat_maps(result({"min_expert_time": [1, 5, 50]}), tmp_path)
+    assert [p.name for p in paths] == ["heat_task_performance.png", "heat_context_switches.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+    assert grid_runner.heat_maps(result({"min_expert_time": [5]}), tmp_path / "none") == []
+
+
 def test_the_choice_follows_the_rule_on_the_recorded_values(finished):
     g = load(finished)
     perf = np.asarray([p["final"]["task_performance"] for p in g["points"]])

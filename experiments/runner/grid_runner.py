@@ -726,7 +726,12 @@ def heat_maps(result: dict, folder: pathlib.Path) -> List[pathlib.Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    axes = grids.MAIN_AXES[result["method"]]
+    # the method's two main axes where this grid varies them, else the axes it does vary (the
+    # ``met`` grid varies W alone); a grid of one point has no map
+    varied = [a for a, v in result["axes"].items() if len(v) > 1]
+    axes = [a for a in grids.MAIN_AXES[result["method"]] if a in varied] or varied[:2]
+    if not axes:
+        return []
     xs = result["axes"][axes[0]]
     ys = result["axes"][axes[1]] if len(axes) > 1 else [None]
     perf = np.full((len(ys), len(xs)), np.nan)
