@@ -143,8 +143,8 @@ def rows(env: str, args) -> Dict[str, List[Tuple[str, dict]]]:
                           ("RND-DAgger small network", small),
                           ("RND-DAgger history changed", {"history_length": 0 if hist > 0 else 10})]}
     for m, name in (("lazy_dagger", "Lazy-DAgger"), ("ensemble_dagger", "Ensemble-DAgger")):
-        met = ch.get(env, {}).get(args.preset, {}).get(f"{m}+met")
-        w_met = met["values"]["min_expert_time"] if met else w
+        met, _ = presets.grid_choice(ch, env, f"{m}+met", args.preset, args.overrides)
+        w_met = met["min_expert_time"] if met else w
         out[m] = [(name, {"min_expert_time": 0}),
                   (f"{name} + MET" + ("" if met else " (W of RND-DAgger: no met grid)"), {"min_expert_time": w_met})]
     if env == "halfcheetah":
@@ -175,6 +175,10 @@ def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[st
     lines += equal_size_lines(env, results, labels)
     sources = {m: presets.hyperparameter_sources(env, m, args.preset, args.choices_data, args.overrides)
                for m in results}
+    for m in results:  # the "+ MET" rows' W (Table 3), where the met grid chose it
+        values, src = presets.grid_choice(args.choices_data, env, f"{m}+met", args.preset, args.overrides)
+        if values:
+            sources[f"{m} + MET"] = {k: src for k in values}
     lines += ["", "Chosen values' sources (Table 4 where none is named): "
               + "; ".join(f"{m}: {s or 'Table 4'}" for m, s in sources.items()), ""]
     w = getattr(args, "withheld", {}).get(env)

@@ -33,6 +33,13 @@ def test_met_rows_take_the_met_grids_w(tmp_path):
     met = {"values": {"min_expert_time": 15}, "selection_seeds": [1000, 1001], "grid": "met", "source": "x"}
     a = args_for(tmp_path, choices={"racecar": {"paper": {"lazy_dagger+met": met}}})
     assert ablations.rows("racecar", a)["lazy_dagger"][1] == ("Lazy-DAgger + MET", {"min_expert_time": 15})
+    # the table names where that W came from
+    table = ablations.table_markdown("racecar", {"lazy_dagger": {"points": []}}, {"lazy_dagger": []}, a)
+    assert "lazy_dagger + MET: {'min_expert_time': \"grid search 'met' in x on seeds 1000-1001 (?)\"}" in table
+    # a W chosen under another threshold reading is not this run's: RND-DAgger's W, marked
+    literal = args_for(tmp_path, choices={"racecar": {"paper": {"lazy_dagger+met": {**met, "zero_factors": "literal"}}}})
+    assert ablations.rows("racecar", literal)["lazy_dagger"][1] == (
+        "Lazy-DAgger + MET (W of RND-DAgger: no met grid)", {"min_expert_time": 30})
 
 
 def test_a_choice_for_one_of_the_three_methods_is_withheld_from_all(tmp_path, capsys):
