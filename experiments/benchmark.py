@@ -138,7 +138,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="default (the benchmark's XLA options for the backend: COMPILER_OPTIONS), "
                         "deterministic (those, and on a GPU XLA's deterministic ops) or none")
     p.add_argument("--picture-iteration", type=int, default=1,
-                   help="collection round whose interventions the maps show (default 1)")
+                   help="collection round whose interventions the maps show (default 1; 0: no maps, "
+                        "and no picture round to compile)")
     args = p.parse_args(argv)
 
     envs = [e for e in args.envs.split(",") if e]
@@ -223,6 +224,11 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                 raise BadInput(f"--wave-width {width}: the {args.preset} preset of env {e!r} runs "
                                f"{preset.get('n_envs')} envs at once; allowed there: auto or 0")
         args.overrides["wave_width"] = width
+    for e in envs:  # a round outside 1..K would draw no maps without saying so
+        k = presets.ENV_SPECS[e].presets[args.preset]["n_iterations"]
+        if not 0 <= args.picture_iteration <= k:
+            raise BadInput(f"--picture-iteration {args.picture_iteration}: the {args.preset} preset of env "
+                           f"{e!r} has {k} rounds; allowed: 0 (no intervention maps) or 1..{k}")
     if args.evaluation not in EVALUATIONS:
         raise BadInput(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATIONS)}")
     if args.evaluation == "in-collection":

@@ -258,6 +258,7 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     assert benchmark.parse_args(base, gpu_present=True).compile_stages == "at-once"
     assert benchmark.parse_args(base, gpu_present=False).compile_stages == "in-turn"
     assert benchmark.parse_args(base + ["--compile-stages", "in-turn"], gpu_present=True).compile_stages == "in-turn"
+    assert benchmark.parse_args(base + ["--picture-iteration", "0"]).picture_iteration == 0  # no maps: allowed
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -278,6 +279,10 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
     (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
      "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
+    (["--envs", "pointreach", "--preset", "tiny", "--picture-iteration", "3"],
+     "--picture-iteration 3: the tiny preset of env 'pointreach' has 2 rounds; allowed: 0 (no intervention maps) or 1..2"),
+    (["--envs", "racecar", "--preset", "quick", "--picture-iteration", "-1"],
+     "--picture-iteration -1: the quick preset of env 'racecar' has 3 rounds; allowed: 0 (no intervention maps) or 1..3"),
 ])
 def test_bad_input_exits_2_with_a_message(argv, message, capsys, tmp_path):
     assert benchmark.main(argv + ["--out", str(tmp_path / "x")]) == 2
