@@ -21,3 +21,26 @@ def test_the_script_parses_and_its_modules_exist(script):
     assert r.returncode == 0, r.stderr
     for module in re.findall(r"python3? -m (experiments[\w.]*)", script.read_text()):
         assert importlib.util.find_spec(module) is not None, f"{script.name}: no module {module}"
+
+
+def test_the_compilation_cache_comes_back_only_where_the_device_returns_it(tmp_path):
+    """``return_cache`` (common.sh) packs ``.xla_cache`` into ``$OUT/xla_cache.tgz`` when the
+    file is at most 16 MiB, the most the device returns of one file; a bigger one is removed
+    and its size said (2026-12-23: a 29.6 MB cache passed the old 30 MB test and was left out
+    of the call's files without a word from the script)."""
+    import os
+    func = re.search(r"^return_cache\(\) \{.*?^\}", (DEVICE / "common.sh").read_text(), re.S | re.M).group(0)
+
+    def call(size):
+        work, out = tmp_path / f"w{size}", tmp_path / f"o{size}"
+        (work / ".xla_cache").mkdir(parents=True)
+        out.mkdir()
+        (work / ".xla_cache" / "entry").write_bytes(os.urandom(size))  # incompressible
+        r = subprocess.run(["bash", "-c", f"{func}\nreturn_cache"], cwd=work, env={**os.environ, "OUT": str(out)},
+                           capture_output=True, text=True, check=True)
+        return r.stdout.strip(), sorted(p.name for p in out.iterdir())
+
+    said, files = call(1 << 20)
+    assert files == ["xla_cache.tgz"] and said.startswith("compilation cache returned: ")
+    said, files = call(17 << 20)
+    assert files == [] and re.fullmatch(r"compilation cache \d+ bytes \(over 16 MiB\), not returned", said)

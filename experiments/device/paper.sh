@@ -9,7 +9,7 @@
 # $OUT/<name>.tgz, as the device returns at most 8 files. BUDGET_S (default 570) bounds the
 # whole call: a run still going at the deadline is stopped, and what it finished comes back.
 # At the end the persistent compilation cache (.xla_cache) comes back as $OUT/xla_cache.tgz
-# when under 30 MB (experiments/device/common.sh): extract it here and carry .xla_cache next
+# when at most 16 MiB (experiments/device/common.sh): extract it here and carry .xla_cache next
 # time for a warm-cache run.
 # EXTRA adds benchmark flags (EXTRA="--runs at-once --evaluation in-collection"), and SUFFIX
 # names the run's folder apart (results/gpu-<envs>_<SUFFIX>), so that a variant does not
