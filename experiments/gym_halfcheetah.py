@@ -77,7 +77,6 @@ def parse_args(argv=None):
 
 
 def measure_expert(args, env, expert) -> dict:
-    import numpy as np
     from envs.halfcheetah import gymnasium_env
     out = {"gym_env": args.gym_env, "episode_length": args.episode_length}
     t0 = time.perf_counter()

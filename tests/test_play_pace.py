@@ -1,6 +1,5 @@
 """``python -m experiments.tools.play_pace``: the pace a play session's frames reached."""
 
-import json
 
 import pytest
 

@@ -101,7 +101,6 @@ class RaceCar:
         speed above the reference speed 12 m ahead, decisions without a new checkpoint.
         """
         p = self.params
-        g = self.arrays
         tx, ty = self._tangent(car.s)
         c, s_ = jnp.cos(car.yaw), jnp.sin(car.yaw)
         err = jnp.abs(jnp.arctan2(tx * s_ - ty * c, tx * c + ty * s_))

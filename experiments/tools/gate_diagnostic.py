@@ -255,9 +255,9 @@ def diagnose(args) -> int:
     print(f"jax {jax.__version__} on {results['device']}; {args.env} preset {args.preset}, {args.seeds} seeds; "
           f"each learner drives alone {results['frames']} frames x {cfg.n_envs} envs; "
           f"{results['wall_time_s']:.0f} s; RND input {results['rnd_input']}")
-    print(f"| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
-          f"| onset recall | risk recall | calm alarm | precision | risky frames | AUC "
-          f"| disagree | dis. recall | dis. precision | dis. AUC | disc. rho |")
+    print("| learner (method @ round) | task perf. | alarm | fail / 1000 frames | fail recall "
+          "| onset recall | risk recall | calm alarm | precision | risky frames | AUC "
+          "| disagree | dis. recall | dis. precision | dis. AUC | disc. rho |")
     print("|---|" + "---:|" * 15)
     for name, r in results["learners"].items():
         print(f"| {name} | {r['task_performance']:.3f} | {r['alarm']:.3f} | {r['fail_per_1000']:.2f} | "

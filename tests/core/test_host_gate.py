@@ -247,7 +247,7 @@ def test_an_episode_ended_with_a_label_pending_drops_it_and_goes_on():
     assert gate.observe(np.zeros(4), first=True).label  # D0: every frame asks for a label
     with pytest.warns(RuntimeWarning, match="end_episode: the last frame's label was not recorded; it is dropped"):
         assert gate.end_episode() is True
-    d = gate.observe(np.ones(4))  # the gate takes frames again (a new episode)
+    gate.observe(np.ones(4))  # the gate takes frames again (a new episode)
     gate.record(np.ones(4), np.zeros(2))
     assert gate.end_episode() is False
     assert gate.round_labels == 1 and int(gate.state.episode) == 1
