@@ -26,6 +26,22 @@ def test_tiny_run_prints_every_phase(capsys):
         assert row, phase
         got, floor, ratio = map(float, row.groups())
         assert floor > 0 and ratio == pytest.approx(got / floor, abs=0.006 + 0.01 * ratio)
+    # learning broken down: Session.learn and each fit alone against its floor, and what is
+    # left, which the printed parts add up to
+    num = r"(-?[\d.e+-]+)"
+    parts = {}
+    for name in ("Session.learn (statistics, BC, RND, thresholds)", "BC fit as the session calls it (bc.train)",
+                 "RND fit as the session calls it (rnd.train)"):
+        row = re.search(rf"\| {re.escape(name)} \| {num} \| {num} \| ([\d.]+)x \|", out)
+        assert row, name
+        parts[name] = float(row.group(1))
+        assert parts[name] > 0 and float(row.group(2)) > 0
+    rest = float(re.search(rf"\| statistics and thresholds \(learn - fits\) \| {num} \|", out).group(1))
+    book = float(re.search(rf"\| the round's bookkeeping \(learning - learn\) \| {num} \|", out).group(1))
+    learn, bc_fit, rnd_fit = parts.values()
+    assert rest == pytest.approx(learn - bc_fit - rnd_fit, rel=1e-3, abs=1e-3)
+    learning = float(re.search(rf"\| learning \| {num} \|", out).group(1))
+    assert book == pytest.approx(learning - learn, rel=1e-3, abs=1e-3)
 
 
 def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):

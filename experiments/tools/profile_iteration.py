@@ -9,7 +9,8 @@ vmapped or, with ``--method-axis map`` as the benchmark runs them on a CPU, mapp
 after another with ``SessionConfig.method_branches``), runs ``init``, then times, each
 compiled on its own and run twice (the second run is the figure):
 - ``iterate``: one whole round (collect T samples, refit BC and RND, thresholds, evaluate);
-- ``collect``: the round's collection alone (each lane's quota as ``iterate`` sets it);
+- ``collect``: the round's collection alone (each lane's quota as ``iterate`` sets it), the
+  rows' writes into D included (it returns the buffer, so XLA cannot drop them);
 - ``evaluate``: the evaluation of the current learners alone.
 Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``.
 
@@ -25,6 +26,13 @@ Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``
 The ratio phase / floor says how far each half is from what its raw work costs. The floors
 are those of the vmapped program (every lane stepping and fitting every member), so
 ``--floors`` goes with ``--method-axis vmap`` only.
+
+Learning is then broken down, each part compiled and timed alone on the collected state
+(every lane, vmapped): ``Session.learn`` (statistics, BC, RND, thresholds), the BC fit as the
+session calls it (``bc.train`` on the buffer: minibatches gathered from D, normalised, the
+optimizer's clipping), and the RND fit likewise (``rnd.train``). What is left of learning
+after ``learn`` is the round's own bookkeeping around it (the buffer's append, counters,
+metrics); ``learn`` less the two fits is the statistics' and thresholds' passes over D.
 """
 
 from __future__ import annotations
@@ -85,9 +93,12 @@ def profile(args) -> int:
     def collect(hp_m, s):  # the collection of ``iterate``, alone
         beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
         quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer, s.counters, quota,
-                             cfg.step_cap)[3]
-        return r.steps, r.episodes_started
+        carry, buf, counters, r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer,
+                                                   s.counters, quota, cfg.step_cap)[:4]
+        # the buffer, carry and counters returned too: without them XLA drops the rows' writes
+        # into D from the timed program (2026-12-23: collection timed at 1.9 s of a 22.5 s
+        # round, and 11 s of the round unaccounted for)
+        return r.steps, r.episodes_started, (carry, buf, counters)
 
     def evaluate(hp_m, s):
         return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
@@ -101,7 +112,7 @@ def profile(args) -> int:
     (state, _), init_first, init_s = timed(jax.jit(batched_init), hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
     _, *rows["iterate (one round)"] = timed(jax.jit(batched_step), hp, state)
-    (steps, episodes), *rows["collect"] = timed(both(collect), hp, state)
+    (steps, episodes, _), *rows["collect"] = timed(both(collect), hp, state)
     _, *rows["evaluate"] = timed(both(evaluate), hp, state)
     learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
 
@@ -169,6 +180,49 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
         print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
     print(f"collection: {executed / collect_s:,.0f} env steps/s executed against the bare step's "
           f"{executed / collect_floor:,.0f}; learning floor = BC {bc_floor:.2f} s + RND {rnd_floor:.2f} s")
+    learning_parts(cfg, hp, session, state, learn_s, bc_floor, rnd_floor)
+
+
+def learning_parts(cfg, hp, session, state, learn_s, bc_floor, rnd_floor) -> None:
+    """Print learning broken down (module docstring): each part vmapped over methods and
+    seeds as the vmapped program runs it, timed on its second call."""
+    from rnd_dagger_jax import bc, buffer as buffer_lib, networks, normalize, rnd
+
+    policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
+    heldout = cfg.threshold_rows == "heldout"
+
+    def inputs(s):
+        stats = normalize.compute_stats(s.buffer.obs, s.buffer.count)
+        rows = buffer_lib.training_rows(s.buffer, buffer_lib.heldout(s.buffer)) if heldout else None
+        return stats, rows
+
+    def bc_fit(hp_m, s):
+        stats, rows = inputs(s)
+        relabel = None if cfg.goal_slice is None else (cfg.goal_slice, cfg.achieved_slice, hp_m.hindsight_prob)
+        return bc.train(policy, cfg.action_space, s.policy, s.buffer, stats, s.key, cfg.bc_updates,
+                        cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)[1]
+
+    def rnd_fit(hp_m, s):
+        stats, rows = inputs(s)
+        target, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
+        return rnd.train(target, predictor, s.rnd, s.buffer, stats, s.key, cfg.rnd_updates,
+                         cfg.rnd_batch_size, rnd.input_spec(cfg), rows)[1]
+
+    lanes = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
+    parts = [("Session.learn (statistics, BC, RND, thresholds)",
+              timed(lanes(lambda h, s: session.learn(h, s, s.key)[1:]), hp, state)[2], bc_floor + rnd_floor),
+             ("BC fit as the session calls it (bc.train)", timed(lanes(bc_fit), hp, state)[2], bc_floor)]
+    if rnd_floor:
+        parts.append(("RND fit as the session calls it (rnd.train)", timed(lanes(rnd_fit), hp, state)[2], rnd_floor))
+    learn_part = parts[0][1]
+    fits = sum(got for _, got, _ in parts[1:])
+    print("\nlearning, broken down (each part alone, every lane)")
+    print("| part | session (s) | floor (s) | session / floor |")
+    print("|---|---:|---:|---:|")
+    for name, got, floor in parts:
+        print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
+    print(f"| statistics and thresholds (learn - fits) | {learn_part - fits:.4g} | | |")
+    print(f"| the round's bookkeeping (learning - learn) | {learn_s - learn_part:.4g} | | |")
 
 
 if __name__ == "__main__":
