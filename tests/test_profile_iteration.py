@@ -44,6 +44,19 @@ def test_tiny_run_prints_every_phase(capsys):
     assert book == pytest.approx(learning - learn, rel=1e-3, abs=1e-3)
 
 
+def test_collect_parts_times_the_collection_returning_each_output(capsys):
+    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "dagger", "--seeds", "1",
+                      "--collect-parts"]) == 0
+    out = capsys.readouterr().out
+    table = out[out.index("collection returning one of its outputs"):]
+    names = [line.split("|")[1].strip() for line in table.splitlines()[3:] if line.startswith("| ")]
+    assert names == ["the counts alone", "the counters", "the carry", "D's count", "D's obs", "D's action",
+                     "D's rnd_input", "D's episode", "D's t", "everything"]
+    collect = float(re.search(r"\| collect \| [\d.]+ \| ([\d.]+) \|", out).group(1))
+    everything = float(re.search(r"\| everything \| ([\d.e+-]+) \|", table).group(1))
+    assert everything == pytest.approx(collect, abs=0.006)  # the same program's figure
+
+
 def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):
     """``--method-axis map``: the benchmark's CPU program (methods one after another, each
     lane computing what its method reads); its round, collection and evaluation are timed."""

@@ -33,6 +33,11 @@ session calls it (``bc.train`` on the buffer: minibatches gathered from D, norma
 optimizer's clipping), and the RND fit likewise (``rnd.train``). What is left of learning
 after ``learn`` is the round's own bookkeeping around it (the buffer's append, counters,
 metrics); ``learn`` less the two fits is the statistics' and thresholds' passes over D.
+
+``--collect-parts`` times the collection returning one of its outputs at a time (the counts,
+the counters, the carry, each field of D): XLA drops what a program does not return, so the
+differences say which rows' fields cost the collection its time (BENCHMARKS.md, "Against
+the floors: the collection's writes into D").
 """
 
 from __future__ import annotations
@@ -57,6 +62,9 @@ def parse_args(argv):
     ap.add_argument("--methods", default=",".join(SINGLE))
     ap.add_argument("--floors", action="store_true",
                     help="also time each phase's floor (bare env step, bare optax loop)")
+    ap.add_argument("--collect-parts", action="store_true",
+                    help="also time the collection returning each of its outputs alone (which of D's "
+                         "rows' fields costs the time)")
     ap.add_argument("--method-axis", default="vmap",
                     help="the program's methods side by side (vmap, default) or one after another "
                          "(map, the benchmark's CPU default)")
@@ -90,15 +98,20 @@ def profile(args) -> int:
                                               {"method_branches": mapped})
     ro = session.rollout
 
-    def collect(hp_m, s):  # the collection of ``iterate``, alone
-        beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
-        quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
-        carry, buf, counters, r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer,
-                                                   s.counters, quota, cfg.step_cap)[:4]
-        # the buffer, carry and counters returned too: without them XLA drops the rows' writes
-        # into D from the timed program (2026-12-23: collection timed at 1.9 s of a 22.5 s
-        # round, and 11 s of the round unaccounted for)
-        return r.steps, r.episodes_started, (carry, buf, counters)
+    def collect_returning(pick):
+        """The collection of ``iterate``, alone, returning the round's counts and
+        ``pick(carry, buffer, counters)``: what it does not return XLA drops from the program."""
+        def collect(hp_m, s):
+            beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
+            quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
+            carry, buf, counters, r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer,
+                                                       s.counters, quota, cfg.step_cap)[:4]
+            return r.steps, r.episodes_started, pick(carry, buf, counters)
+        return collect
+
+    # everything returned: without the buffer, the rows' writes into D are not timed
+    # (2026-12-23: collection read 1.9 s of a 22.5 s round, 10.6 s with them)
+    collect = collect_returning(lambda *outs: outs)
 
     def evaluate(hp_m, s):
         return ro.evaluate(ro.policy_act_fn(learner_of(s), ANY, hp_m), s.key)
@@ -128,6 +141,17 @@ def profile(args) -> int:
     print(f"| learning (iterate - collect - evaluate) | | {learn:.2f} | {learn / it:.0%} |")
     if args.floors:
         floors(args, cfg, hp, session, state, np.asarray(steps), np.asarray(episodes), rows, learn)
+    if args.collect_parts:
+        print("\ncollection returning one of its outputs (the rest dropped by XLA): what each costs")
+        print("| returns | run (s) |")
+        print("|---|---:|")
+        parts = [("the counts alone", lambda c, b, k: ()), ("the counters", lambda c, b, k: k),
+                 ("the carry", lambda c, b, k: c)] + [
+                     (f"D's {name}", lambda c, b, k, name=name: getattr(b, name))
+                     for name in ("count", "obs", "action", "rnd_input", "episode", "t")]
+        for name, pick in parts:
+            print(f"| {name} | {timed(both(collect_returning(pick)), hp, state)[2]:.3g} |")
+        print(f"| everything | {rows['collect'][1]:.3g} |")
     return 0
 
 
