@@ -9,7 +9,10 @@
 # the image's pyarrow 25 no longer has (the peer failed so on the H100, 2026-12-21); 2.16-2.18
 # need pyarrow_hotfix; 2.21.0 imports and builds a Dataset beside pyarrow 25.0.1, fsspec
 # 2026.7.0 and huggingface-hub 0.36.2 (checked here in a venv of those versions).
-# MuJoCo comes from .whl (the benchmark's own wheels).
+# MuJoCo comes from .whl (the benchmark's own wheels). pygame (13.6 MB) and SQLAlchemy (4.6 MB),
+# which pip resolves for gymnasium's and optuna's extras, are left out: the worker's session
+# imports neither (checked 2026-12-23 in the CPU peer venv: one HalfCheetah round, sys.modules),
+# and without them .whl-peer (about 5 MB) fits a carry beside .whl and the working tree.
 set -e
 rm -rf .whl-peer
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
