@@ -28,7 +28,7 @@ chunk, not per step, since a physics reset can cost as much as a step).
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -335,13 +335,26 @@ class Rollout:
 
     # --- collection -----------------------------------------------------------------------
     def collect(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
-                buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int, evaluation=None):
+                buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int, evaluation=None,
+                max_quota: Optional[int] = None):
         """Collect until ``quota`` samples entered ``buf`` (or ``step_cap`` frames per env).
 
         Returns ``(carry, buf, counters, stats)`` with ``stats`` a ``RoundStats``, and with
         ``evaluation`` (see ``collect_round``) the evaluation's result after them.
+
+        ``max_quota`` (static; ``quota`` must not exceed it): the round's rows go into a
+        staging buffer of that many rows, appended to ``buf`` once after the loop (the same
+        rows in the same order). Under ``vmap`` the loop selects its whole carry on every
+        chunk (lanes end apart), so a D carried through it costs its full size each chunk:
+        on RaceCar's quick preset most of the collection (BENCHMARKS.md, "Against the floors:
+        the collection's writes into D"). None: rows go straight into ``buf``.
         """
         start_count = buf.count
+        stage = None
+        if max_quota is not None:
+            stage = buffer_lib.init(min(int(max_quota), buf.capacity), buf.obs.shape[1], buf.action.shape[1],
+                                    buf.rnd_input.shape[1])
+        into, into_start = (buf, start_count) if stage is None else (stage, jnp.zeros((), jnp.int32))
         chunk = self.cfg.chunk_steps
         n_envs = carry.history.shape[0]
         step = self._stepper(method, hp, learner, beta, evaluation)
@@ -351,7 +364,7 @@ class Rollout:
             return ((added < quota) & (stats.steps < step_cap)) | self._eval_live(ev)
 
         def body(c):
-            carry, buf, counters, added, stats, ev = c
+            carry, into, counters, added, stats, ev = c
             k_reset, key = jax.random.split(carry.key)
             pool = self.reset_batch(k_reset, n_envs)
             carry = carry.replace(key=key)
@@ -381,15 +394,20 @@ class Rollout:
             (carry, counters, added, stats, ev), frames = jax.lax.scan(
                 frame_fn, (carry, counters, added, stats, ev), None, length=chunk)
             flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])  # [chunk*B, ...]
-            buf, _, _ = buffer_lib.add(
-                buf, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
-                flat(frames.label), quota - (buf.count - start_count),
+            into, _, _ = buffer_lib.add(
+                into, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
+                flat(frames.label), quota - (into.count - into_start),
                 flat(frames.episode), flat(frames.t))
-            return carry, buf, counters, added, stats, ev
+            return carry, into, counters, added, stats, ev
 
         zero = jnp.zeros((), jnp.int32)
-        carry, buf, counters, _, stats, ev = jax.lax.while_loop(
-            cond, body, (carry, buf, counters, zero, RoundStats.zeros(), self._eval_start(evaluation)))
+        carry, into, counters, _, stats, ev = jax.lax.while_loop(
+            cond, body, (carry, into, counters, zero, RoundStats.zeros(), self._eval_start(evaluation)))
+        if stage is None:
+            buf = into
+        else:  # the staged rows, all finite and within the quota, in their order
+            buf, _, _ = buffer_lib.add(buf, into.obs, into.action, into.rnd_input,
+                                       jnp.arange(into.capacity) < into.count, into.count, into.episode, into.t)
         return self._with_result((carry, buf, counters, stats.replace(labels=buf.count - start_count)), ev)
 
     # --- a round's collection with the evaluation in its loop ------------------------------
@@ -417,7 +435,8 @@ class Rollout:
         return out if ev is None else out + (self.eval_result(ev),)
 
     def collect_round(self, method: str, hp, learner: Learner, beta, carry: RolloutCarry,
-                      buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int, evaluation=None):
+                      buf: buffer_lib.Buffer, counters: Counters, quota, step_cap: int, evaluation=None,
+                      max_quota: Optional[int] = None):
         """A round's collection under the config's protocol: ``collect_episodes`` when
         ``cfg.wave_width`` > 0, else ``collect`` (same arguments and returns).
 
@@ -429,8 +448,11 @@ class Rollout:
         ``(carry, buf, counters, stats, (task performance, non-finite episodes))``; the
         round and the performance are those of the two apart (up to float rounding of the
         batched env step)."""
-        collect = self.collect_episodes if self.cfg.wave_width else self.collect
-        return collect(method, hp, learner, beta, carry, buf, counters, quota, step_cap, evaluation)
+        if self.cfg.wave_width:  # its waves append to D once a wave already
+            return self.collect_episodes(method, hp, learner, beta, carry, buf, counters, quota, step_cap,
+                                         evaluation)
+        return self.collect(method, hp, learner, beta, carry, buf, counters, quota, step_cap, evaluation,
+                            max_quota)
 
     def wave_bytes(self, obs_dim: int) -> int:
         """Bytes a seed's wave holds while it runs (``collect_episodes``: every frame of E

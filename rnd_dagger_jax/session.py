@@ -335,7 +335,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         # its cost is not part of the session's counts, but rows it refused (NaN) are.
         d0_carry = ro.init_carry(k_d0, cfg.initial_envs or cfg.n_envs)
         _, buf, d0, d0_round = ro.collect("expert", hp, learner_of(s), 1.0, d0_carry, s.buffer,
-                                          s.counters, cfg.initial_size, cfg.initial_steps)
+                                          s.counters, cfg.initial_size, cfg.initial_steps,
+                                          max_quota=cfg.initial_size)
         s = s.replace(buffer=buf, counters=s.counters.replace(rejected_nonfinite=d0.rejected_nonfinite))
         return s, d0_round, k_learn, k_eval
 
@@ -358,7 +359,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                           cfg.samples_per_iteration, 0).astype(jnp.int32)
         carry, buf, counters, r, perf = ro.collect_round(
             method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap,
-            evaluation=(act, k_eval))
+            evaluation=(act, k_eval), max_quota=cfg.samples_per_iteration)
         m = metrics(s, perf)
         return s.replace(buffer=buf, counters=counters, carry=s.carry.replace(episode=carry.episode),
                          collected=r), m
@@ -400,7 +401,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                 beta = hp.beta0 ** s.iteration.astype(jnp.float32)
                 quota = jnp.where(collects, cfg.samples_per_iteration, 0).astype(jnp.int32)
                 carry, buf, counters, r = ro.collect_round(
-                    method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap)
+                    method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap,
+                    max_quota=cfg.samples_per_iteration)
                 s = s.replace(buffer=buf, counters=counters)
             # under ANY, BC's lanes keep the policy of iteration 0, as BC does (with
             # method_branches they skip the refit: bc and rnd loss 0, as a BC session's)

@@ -105,7 +105,8 @@ def profile(args) -> int:
             beta = hp_m.beta0 ** s.iteration.astype(jnp.float32)
             quota = jnp.where(gates.prop(ANY, "collects", hp_m), cfg.samples_per_iteration, 0).astype(jnp.int32)
             carry, buf, counters, r = ro.collect_round(ANY, hp_m, learner_of(s), beta, s.carry, s.buffer,
-                                                       s.counters, quota, cfg.step_cap)[:4]
+                                                       s.counters, quota, cfg.step_cap,
+                                                       max_quota=cfg.samples_per_iteration)[:4]
             return r.steps, r.episodes_started, pick(carry, buf, counters)
         return collect
 

@@ -352,3 +352,33 @@ def test_evaluation_in_collection_is_validated():
     with pytest.raises(ValueError) as e:
         make_session(ENV, EXPERT, config("dagger", eval_in_collection=1))
     assert str(e.value) == "SessionConfig.eval_in_collection = 1 is invalid; allowed: True or False"
+
+
+@pytest.mark.parametrize("room", [None, 50])
+def test_a_staged_round_adds_the_rows_a_direct_one_does(room):
+    """``Rollout.collect(max_quota=...)`` (the session's rounds and D0) stages the round's rows
+    and appends them to D once after the loop, where the loop no longer carries D: the same
+    buffer, counters and round as rows added to D chunk by chunk, where frames carry NaN
+    observations (refused) and where D has room for only part of the quota (``room`` rows)."""
+    from rnd_dagger_jax.session import learner_of
+
+    class NaNEnv(PointReach):
+        def step(self, state, action):
+            s = super().step(state, action)
+            return s.replace(obs=jnp.where(s.pipeline_state.t == 3, jnp.nan, s.obs))
+
+    env = NaNEnv("box")
+    hp = HyperParams.create(beta0=0.5)
+    session = make_session(env, make_expert(env), config("dagger", n_envs=2), hp)
+    s = jax.jit(session.init)(hp, jax.random.key(0))[0]
+    buf = s.buffer if room is None else s.buffer.replace(count=jnp.int32(s.buffer.capacity - room))
+    run = lambda max_quota: jax.jit(lambda b: session.rollout.collect(
+        "dagger", hp, learner_of(s), 0.5, s.carry, b, s.counters, 80, 400, max_quota=max_quota))(buf)
+    direct, staged = run(None), run(80)
+    raw = lambda x: jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+    for a, b in zip(jax.tree.leaves(direct), jax.tree.leaves(staged)):
+        np.testing.assert_array_equal(np.asarray(raw(a)), np.asarray(raw(b)))
+    d_buf, stats = direct[1], direct[3]
+    assert int(stats.nonfinite_obs) > 0
+    added = int(d_buf.count - buf.count)
+    assert added == (80 if room is None else room) and int(stats.labels) == added
