@@ -225,17 +225,19 @@ def learning_parts(cfg, hp, session, state, learn_s, bc_floor, rnd_floor) -> Non
         stats, rows = inputs(s)
         relabel = None if cfg.goal_slice is None else (cfg.goal_slice, cfg.achieved_slice, hp_m.hindsight_prob)
         return bc.train(policy, cfg.action_space, s.policy, s.buffer, stats, s.key, cfg.bc_updates,
-                        cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)[1]
+                        cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
 
     def rnd_fit(hp_m, s):
         stats, rows = inputs(s)
         target, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
         return rnd.train(target, predictor, s.rnd, s.buffer, stats, s.key, cfg.rnd_updates,
-                         cfg.rnd_batch_size, rnd.input_spec(cfg), rows)[1]
+                         cfg.rnd_batch_size, rnd.input_spec(cfg), rows)
 
+    # each part returns everything it computes (the refitted state, thresholds included):
+    # what a program does not return, XLA drops from it
     lanes = lambda f: jax.jit(jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, 0)))
     parts = [("Session.learn (statistics, BC, RND, thresholds)",
-              timed(lanes(lambda h, s: session.learn(h, s, s.key)[1:]), hp, state)[2], bc_floor + rnd_floor),
+              timed(lanes(lambda h, s: session.learn(h, s, s.key)), hp, state)[2], bc_floor + rnd_floor),
              ("BC fit as the session calls it (bc.train)", timed(lanes(bc_fit), hp, state)[2], bc_floor)]
     if rnd_floor:
         parts.append(("RND fit as the session calls it (rnd.train)", timed(lanes(rnd_fit), hp, state)[2], rnd_floor))
