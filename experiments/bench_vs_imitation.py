@@ -330,10 +330,16 @@ def peer_env(pythonpath: Optional[str] = None) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
+    # the peer on the CPU, as its users run it with CPU envs (and as the issue's target
+    # reads): on a GPU machine, SB3's device "auto" would otherwise put the learner on the
+    # card beside our process
+    env["CUDA_VISIBLE_DEVICES"] = ""
     return env
 
 
-MUJOCO_WHEELS = ("mujoco-*.whl", "mujoco_core-*.whl")
+# what the offline peer takes from the other folders (ours): MuJoCo, and glfw, which
+# gymnasium's mujoco_env imports (its absence failed the peer on the H200, 2026-12-23)
+MUJOCO_WHEELS = ("mujoco-*.whl", "mujoco_core-*.whl", "glfw-*.whl")
 
 
 def offline_install_args(wheel_dirs: Sequence[pathlib.Path]) -> list:
@@ -351,10 +357,13 @@ def offline_install_args(wheel_dirs: Sequence[pathlib.Path]) -> list:
     if not any(w.name.startswith("imitation-") for w in own):
         raise ValueError(f"--peer-wheels: {dirs[0]} holds no imitation wheel; allowed: the peer's set "
                          "(experiments/device/peer_wheels.sh) as the first folder")
-    mujoco = sorted({w for d in dirs for pattern in MUJOCO_WHEELS for w in d.glob(pattern)})
-    if not mujoco:
-        raise ValueError(f"--peer-wheels: no MuJoCo wheel ({', '.join(MUJOCO_WHEELS)}) in "
-                         f"{', '.join(map(str, dirs))}")
+    found = {pattern: sorted({w for d in dirs for w in d.glob(pattern)}) for pattern in MUJOCO_WHEELS}
+    missing = [pattern for pattern, wheels in found.items() if not wheels]
+    if missing:
+        raise ValueError(f"--peer-wheels: no {', '.join(missing)} in {', '.join(map(str, dirs))}; "
+                         f"allowed: folders holding each of {', '.join(MUJOCO_WHEELS)} "
+                         "(experiments/device/wheels.sh makes .whl)")
+    mujoco = sorted({w for wheels in found.values() for w in wheels})
     files = [w for w in own if w not in mujoco] + mujoco
     return ["install", "--no-index", "--no-deps", "--no-compile", *map(str, files)]
 
@@ -394,14 +403,28 @@ def ensure_peer_venv(venv: pathlib.Path, torch_req: str = PEER_TORCH,
             if r.returncode:
                 raise RuntimeError(f"pip {' '.join(group[:4])} ... for the peer ({venv}) failed "
                                    f"(exit {r.returncode}); see {log}")
-        r = subprocess.run([python, "-c", "import torch, imitation, gymnasium, mujoco; print('peer:', "
+        r = subprocess.run([python, "-c", "import torch, imitation, gymnasium, mujoco, datasets, imitation.algorithms.dagger; print('peer:', "
                             "torch.__version__, imitation.__version__, gymnasium.__version__, mujoco.__version__)"],
                            stdout=f, stderr=subprocess.STDOUT, env=peer_env(pythonpath))
         if r.returncode:
-            raise RuntimeError(f"the peer ({venv}) cannot import torch, imitation, gymnasium and mujoco; "
+            raise RuntimeError(f"the peer ({venv}) cannot import torch, imitation, gymnasium, mujoco, "
+                               "datasets and imitation.algorithms.dagger; "
                                f"see {log}")
     marker.write_text("\n".join(reqs) + "\n")
     return {**where, "created": True, "setup_s": time.perf_counter() - t0}
+
+
+LOG_TAIL = 25  # lines of a failed worker's log in the error
+
+
+def probe_peer(setup: dict, spec: dict, folder: pathlib.Path) -> dict:
+    """One short session of the peer (one round of one episode per env, two BC steps), run
+    before anything is timed: a peer that cannot run fails here, with its log's tail, and
+    not after ours has spent its compile and run. Returns ``run_peer``'s record."""
+    probe = {**spec, "rounds": 1, "labels_per_round": 1, "grad_steps_per_round": 2,
+             "rollout_round_min_timesteps": 1, "rollout_round_min_episodes": 1}
+    probe["labels_per_round"] = whole_episode_labels(1, 1, spec["n_envs"], spec["episode_length"])
+    return run_peer(setup, probe, [0], "sequential", folder)
 
 
 def run_peer(setup: dict, spec: dict, seeds: Sequence[int], mode: str, folder: pathlib.Path,
@@ -434,7 +457,10 @@ def run_peer(setup: dict, spec: dict, seeds: Sequence[int], mode: str, folder: p
         log.close()
     wall = time.perf_counter() - t0
     if any(codes):
-        raise RuntimeError(f"peer worker(s) exited with {codes}; logs in {folder}")
+        first = next(i for i, c in enumerate(codes) if c)
+        tail = (folder / f"worker-{first}.log").read_text(errors="replace").splitlines()[-LOG_TAIL:]
+        raise RuntimeError(f"peer worker(s) exited with {codes}; logs in {folder}; the last "
+                           f"{len(tail)} lines of worker-{first}.log:\n" + "\n".join(tail))
     shutil.rmtree(scratch, ignore_errors=False)  # DAgger's demonstration files: ours to remove
     reports = [json.loads(out.read_text()) for _, out, _ in procs]
     sessions = [s for r in reports for s in r["sessions"]]
@@ -635,6 +661,10 @@ def measure(args) -> int:
         print(f"peer venv {setup['venv']}: {'made' if setup['created'] else 'reused'} "
               f"({setup['setup_s']:.0f} s)", flush=True)
         spec = peer_spec(w)
+        probe = probe_peer(setup, spec, out / "peer" / "probe")
+        result["peer_probe"] = {k: probe[k] for k in ("wall_s", "labels", "import_s", "versions")}
+        print(f"peer probe: one round of {probe['labels']} labels in {probe['wall_s']:.1f} s "
+              f"(torch {probe['versions'].get('torch')})", flush=True)
     print(f"  {'':<34} {'seeds':>5} {'wall s':>9} {'s/session':>10} {'labels/s':>10}", flush=True)
 
     compiled = {}

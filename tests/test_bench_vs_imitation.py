@@ -5,6 +5,7 @@ mode times ours alone. Nothing here needs the peer's venv, the network or a GPU.
 import dataclasses
 import json
 import pathlib
+import sys
 
 import pytest
 
@@ -172,13 +173,18 @@ def test_the_offline_peer_installs_its_own_wheels_and_mujoco_as_files(tmp_path):
     for name in ("mujoco-4.0.1-py3-none-any.whl", "mujoco_core-4.0.1-cp312-cp312-manylinux_2_28_x86_64.whl",
                  "brax-0.14.2-py3-none-any.whl", "mujoco_mjx-3.17.0-py3-none-any.whl"):
         (ours / name).touch()
+    with pytest.raises(ValueError, match=r"--peer-wheels: no glfw-\*\.whl in .*; allowed: folders holding "
+                                         r"each of mujoco-\*\.whl, mujoco_core-\*\.whl, glfw-\*\.whl"):
+        bvi.offline_install_args([own, ours])
+    (ours / "glfw-2.11.1-py2.py3-none-manylinux_2_28_x86_64.whl").touch()
     args = bvi.offline_install_args([own, ours])
     assert args[:4] == ["install", "--no-index", "--no-deps", "--no-compile"]
     assert [pathlib.Path(a).name for a in args[4:]] == [
         "gymnasium-0.29.1-py3-none-any.whl", "imitation-1.0.1-py3-none-any.whl",
-        "wrapt-1.17.3-cp312-cp312-manylinux1_x86_64.whl", "mujoco-4.0.1-py3-none-any.whl",
+        "wrapt-1.17.3-cp312-cp312-manylinux1_x86_64.whl",
+        "glfw-2.11.1-py2.py3-none-manylinux_2_28_x86_64.whl", "mujoco-4.0.1-py3-none-any.whl",
         "mujoco_core-4.0.1-cp312-cp312-manylinux_2_28_x86_64.whl"]  # ours' brax and mjx stay out
-    with pytest.raises(ValueError, match=r"--peer-wheels: no MuJoCo wheel \(mujoco-\*\.whl, mujoco_core-\*\.whl\) in "):
+    with pytest.raises(ValueError, match=r"--peer-wheels: no mujoco-\*\.whl, mujoco_core-\*\.whl, glfw-\*\.whl in "):
         bvi.offline_install_args([own])
     with pytest.raises(ValueError, match=r"--peer-wheels: .*ours holds no imitation wheel; allowed: the peer's set"):
         bvi.offline_install_args([ours, own])
@@ -190,6 +196,25 @@ def test_the_peers_processes_run_without_our_pythonpath(monkeypatch):
     env = bvi.peer_env()
     assert "PYTHONPATH" not in env and env["OMP_NUM_THREADS"] == "1"
     assert bvi.peer_env("/tmp/peer-site")["PYTHONPATH"] == "/tmp/peer-site"  # offline: the peer's folder alone
+    assert env["CUDA_VISIBLE_DEVICES"] == ""  # the peer on the CPU, on a GPU machine too
+
+
+def test_a_failed_worker_raises_with_its_logs_tail(tmp_path, monkeypatch):
+    # a stand-in worker that prints 30 lines and fails: the error carries the last 25
+    worker = tmp_path / "worker.py"
+    worker.write_text("import sys\nfor i in range(30): print('line', i)\nsys.exit(1)\n")
+    monkeypatch.setattr(bvi, "WORKER", worker)
+    setup = {"python": sys.executable, "pythonpath": None}
+    with pytest.raises(RuntimeError) as e:
+        bvi.probe_peer(setup, bvi.peer_spec(bvi.Workload()), tmp_path / "probe")
+    msg = str(e.value)
+    assert msg.startswith(f"peer worker(s) exited with [1]; logs in {tmp_path / 'probe'}; "
+                          "the last 25 lines of worker-0.log:\nline 5\n")
+    assert msg.endswith("\nline 29") and "line 4\n" not in msg
+    spec = json.loads((tmp_path / "probe" / "spec-0.json").read_text())
+    # the probe: one round of one episode per env, two BC steps, seed 0
+    assert (spec["rounds"], spec["grad_steps_per_round"], spec["seeds"]) == (1, 2, [0])
+    assert spec["labels_per_round"] == spec["n_envs"] * spec["episode_length"] == 2000
 
 
 def test_a_missing_wheel_folder_exits_2_naming_the_flag(tmp_path, capsys):

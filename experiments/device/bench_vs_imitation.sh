@@ -14,4 +14,6 @@ timeout --signal=INT --kill-after=10 $budget python3 -m experiments.bench_vs_imi
   --peer-wheels .whl-peer,.whl --peer-venv /tmp/peer-site --seeds 8 --seeds-list ${SEEDS_LIST:-1,8,64,256} \
   --repetitions 1 --peer-modes ${PEER_MODES:-sequential,processes} --out $OUT/bvi 2>&1 | tee $OUT/bvi/log.txt
 echo "bench_vs_imitation.sh: exited with $? after $SECONDS s"
+# DAgger's demonstrations of a failed worker (deep folders the device does not return)
+find $OUT/bvi -type d -name scratch -prune -exec rm -rf {} +
 cp /tmp/peer-site/install.log $OUT/bvi/peer-install.log 2>/dev/null
