@@ -32,6 +32,7 @@ from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from rnd_dagger_jax import bc, gates, normalize, rnd, spaces
@@ -342,7 +343,9 @@ class Rollout:
         Returns ``(carry, buf, counters, stats)`` with ``stats`` a ``RoundStats``, and with
         ``evaluation`` (see ``collect_round``) the evaluation's result after them.
 
-        ``max_quota`` (static; ``quota`` must not exceed it): the round's rows go into a
+        ``max_quota`` (static; a concrete ``quota`` above it is a ``ValueError``, and a
+        traced one is the caller's to bound: the session's rounds pass their quota's
+        ceiling, and a lane past it would come back short): the round's rows go into a
         staging buffer of that many rows, appended to ``buf`` once after the loop (the same
         rows in the same order). Under ``vmap`` the loop selects its whole carry on every
         chunk (lanes end apart), so a D carried through it costs its full size each chunk:
@@ -352,6 +355,12 @@ class Rollout:
         start_count = buf.count
         stage = None
         if max_quota is not None:
+            if int(max_quota) < 0:
+                raise ValueError(f"collect: max_quota = {max_quota}; allowed: an int >= 0 (or None)")
+            if not isinstance(quota, jax.core.Tracer) and bool(np.any(np.asarray(quota) > int(max_quota))):
+                raise ValueError(f"collect: quota {np.asarray(quota).tolist()} exceeds max_quota = "
+                                 f"{max_quota}, the staging buffer's rows; allowed: a quota of at most "
+                                 "max_quota (or max_quota=None)")
             stage = buffer_lib.init(min(int(max_quota), buf.capacity), buf.obs.shape[1], buf.action.shape[1],
                                     buf.rnd_input.shape[1])
         into, into_start = (buf, start_count) if stage is None else (stage, jnp.zeros((), jnp.int32))

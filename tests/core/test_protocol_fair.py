@@ -354,6 +354,25 @@ def test_evaluation_in_collection_is_validated():
     assert str(e.value) == "SessionConfig.eval_in_collection = 1 is invalid; allowed: True or False"
 
 
+def test_a_quota_above_max_quota_is_refused_before_anything_runs():
+    from rnd_dagger_jax.session import learner_of
+
+    env = PointReach("box")
+    hp = HyperParams.create(beta0=0.5)
+    session = make_session(env, make_expert(env), config("dagger", n_envs=2), hp)
+    s = jax.jit(session.init)(hp, jax.random.key(0))[0]
+    collect = lambda quota, max_quota: session.rollout.collect(
+        "dagger", hp, learner_of(s), 0.5, s.carry, s.buffer, s.counters, quota, 400, max_quota=max_quota)
+    with pytest.raises(ValueError, match=r"^collect: quota 81 exceeds max_quota = 80, the staging "
+                                         r"buffer's rows; allowed: a quota of at most max_quota"):
+        collect(81, 80)
+    with pytest.raises(ValueError, match=r"^collect: max_quota = -1; allowed: an int >= 0"):
+        collect(0, -1)
+    # a traced quota passes (the session bounds its own): its rows, all 80, come back
+    out = jax.jit(lambda q: collect(q, 80))(jnp.int32(80))
+    assert int(out[1].count - s.buffer.count) == 80
+
+
 @pytest.mark.parametrize("room", [None, 50])
 def test_a_staged_round_adds_the_rows_a_direct_one_does(room):
     """``Rollout.collect(max_quota=...)`` (the session's rounds and D0) stages the round's rows
