@@ -155,6 +155,18 @@ def rows(env: str, args) -> Dict[str, List[Tuple[str, dict]]]:
     return out
 
 
+def ran_on(result: dict, labels: List[str]) -> str:
+    """The devices a method's rows ran on: each row's (``grid.json`` points record their
+    chunk's device), or, for a grid assembled before they did, the method's chunks counted."""
+    points = result["points"]
+    if all("device" in p for p in points):
+        rows: Dict[str, List[str]] = {}
+        for p, label in zip(points, labels):
+            rows.setdefault(p["device"], []).append(label)
+        return "; ".join(f"{', '.join(r)} on {d}" for d, r in rows.items())
+    return f"{', '.join(labels)} in chunks on {result.get('device', 'unrecorded')}"
+
+
 def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[str]], args) -> str:
     from experiments.runner import presets
     from experiments import report
@@ -172,6 +184,8 @@ def table_markdown(env: str, results: Dict[str, dict], labels: Dict[str, List[st
             lines.append(f"| {label} | {report.fmt(perf.mean(), 'task_performance', env)} ± "
                          f"{report.fmt(perf.std(), 'task_performance', env)} | {sw.mean():.0f} ± {sw.std():.0f} | "
                          f"{et.mean():.0f} ± {et.std():.0f} | {ds.mean():.0f} | {p['short_rounds']} | {pp} | {ps} |")
+    lines += ["", "Where the rows ran: " + "; ".join(ran_on(res, labels[m]) for m, res in results.items()
+                                                  if res["points"]) + "."]
     lines += equal_size_lines(env, results, labels)
     sources = {m: presets.hyperparameter_sources(env, m, args.preset, args.choices_data, args.overrides)
                for m in results}

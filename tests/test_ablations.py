@@ -94,6 +94,7 @@ def test_a_run_writes_the_table_and_curves(tmp_path, monkeypatch, capsys):
     for p, label in zip(g["points"], g["labels"]):
         sw = p["final"]["context_switches"]
         assert f"| {label} |" in table and f"{sum(sw) / 2:.0f} ± " in table
+    assert f"\nWhere the rows ran: RND-DAgger, RND-DAgger w/o MET on {g['device']}.\n" in table
     assert (out / "pointreach_ablations.png").stat().st_size > 1000
     assert ablations.main(argv) == 2 and "already holds a grid search" in capsys.readouterr().err
     # the tables again from the finished grid.json files, running nothing (a run made under
@@ -146,3 +147,13 @@ def test_the_rows_are_read_at_one_dataset_size_by_the_benchmarks_rule():
                           "| B | 0.500 ± 0.300 | 3 ± 1 | 20 ± 0 |",
                           "| C (reached only 14: its last value) | 0.300 ± 0.000 | 2 ± 0 | 7 ± 3 |"]
     assert ablations.equal_size_lines("racecar", {}, {}) == []
+
+
+def test_the_rows_devices_are_named_per_row_or_per_method():
+    """Each row's device where ``grid.json``'s points record it (a resumed run may put a
+    method's rows on two cards, which on HalfCheetah's GPU physics changes their numbers),
+    else the method's chunks counted (a grid assembled before points recorded it)."""
+    rows = {"points": [{"device": "gpu: A"}, {"device": "gpu: B"}, {"device": "gpu: A"}]}
+    assert ablations.ran_on(rows, ["x", "y", "z"]) == "x, z on gpu: A; y on gpu: B"
+    old = {"points": [{}, {}], "device": "gpu: A (1 chunk); gpu: B (1 chunk)"}
+    assert ablations.ran_on(old, ["x", "y"]) == "x, y in chunks on gpu: A (1 chunk); gpu: B (1 chunk)"

@@ -58,6 +58,7 @@ def test_outputs_schema(finished):
         assert p["final"]["task_performance"] == cv["task_performance"][-1]
         assert np.asarray(cv["labels_added"])[1:].tolist() == [[T, T], [T, T]]
         assert p["short_rounds"] == 0
+        assert p["device"] == g["device"]  # its chunk's: the grid ran on one device
         assert np.all(np.diff(np.asarray(cv["dataset_size"]), axis=0) == T)
     c = g["choice"]
     assert g["points"][c["point"]]["values"] == c["values"]

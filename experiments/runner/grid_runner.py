@@ -159,12 +159,13 @@ class MethodGrid:
         combinations with their traces and times; the devices its chunks ran on; the choice."""
         import jax
         from experiments.benchmark import versions
-        curves = {}
+        curves, devices = {}, {}
         for c in self.combinations:
             for j in range(len(c.chunks)):
                 chunk = json.loads(c.chunk_path(j).read_text())
                 for i, pid in enumerate(chunk["points"]):
                     curves[pid] = {f: chunk["curves"][f][i] for f in CURVE_FIELDS}
+                    devices[pid] = chunk.get("device", "unrecorded")
         T = self.base_static["samples_per_iteration"]
         points = []
         for pid, values in enumerate(self.points):
@@ -173,7 +174,7 @@ class MethodGrid:
             points.append({"id": pid, "values": values,
                            "final": {f: cv[f][-1] for f in ("task_performance", "context_switches",
                                                             "total_expert_time", "dataset_size")},
-                           "short_rounds": int(np.sum(labels < T)), "curves": cv})
+                           "short_rounds": int(np.sum(labels < T)), "device": devices[pid], "curves": cv})
         base = {"env": self.env, "method": self.method, "preset": self.args.preset,
                 "seed_numbers": seed_numbers(self.args), "zero_factors": self.args.zero_factors,
                 "threshold_rows": self.args.threshold_rows, **_evaluation(self.args), "samples_per_iteration": T,
