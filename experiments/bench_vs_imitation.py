@@ -425,9 +425,9 @@ def probe_peer(setup: dict, spec: dict, folder: pathlib.Path) -> dict:
     """One short session of the peer (one round of one episode per env, two BC steps), run
     before anything is timed: a peer that cannot run fails here, with its log's tail, and
     not after ours has spent its compile and run. Returns ``run_peer``'s record."""
-    probe = {**spec, "rounds": 1, "labels_per_round": 1, "grad_steps_per_round": 2,
+    probe = {**spec, "rounds": 1, "grad_steps_per_round": 2,
+             "labels_per_round": whole_episode_labels(1, 1, spec["n_envs"], spec["episode_length"]),
              "rollout_round_min_timesteps": 1, "rollout_round_min_episodes": 1}
-    probe["labels_per_round"] = whole_episode_labels(1, 1, spec["n_envs"], spec["episode_length"])
     return run_peer(setup, probe, [0], "sequential", folder)
 
 
