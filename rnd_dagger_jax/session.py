@@ -115,6 +115,15 @@ class LearnerParts(NamedTuple):
     buffer: buffer_lib.Buffer
 
 
+class FitParts(NamedTuple):
+    """``Session.fit_parts``: what ``learn`` fits on, and its two fits as functions."""
+
+    stats: normalize.ObsStats
+    start: bc.TrainState  # the policy members the BC fit starts from
+    fit_bc: Callable  # (members) -> (fitted members, loss [N])
+    fit_rnd: Callable  # () -> (RNDState, loss)
+
+
 class Session(NamedTuple):
     cfg: SessionConfig
     init: Callable
@@ -127,6 +136,7 @@ class Session(NamedTuple):
     learn: Callable  # (hp, state, key, first=False) -> (state, bc_loss, rnd_loss)
     new_learner: Callable  # (hp, k_policy, k_rnd) -> LearnerParts before any data
     init_lanes: Callable  # (hps [M], key, over) -> init of M lanes of one seed, D0 and first fit shared
+    fit_parts: Callable  # (hp, state, key, first=False) -> FitParts: learn's fits, unrun (profiling)
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -246,12 +256,11 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         return (gates.prop(method, "uses_ensemble_doubt", hp),
                 gates.prop(method, "uses_rnd", hp) if trains_rnd else False)
 
-    def fit(hp: HyperParams, s, key: jax.Array, first: bool, every_member, with_rnd):
-        """The fits of ``learn`` on the aggregated D: ``(stats, policy, bc loss [N], rnd,
-        rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or
-        True) fits all N policy members, else member 0 alone (its minibatches as in the N
-        fit; the others as they were, the loss member 0's); ``with_rnd`` likewise for the
-        RND predictor."""
+    def fit_parts(hp: HyperParams, s, key: jax.Array, first: bool = False) -> FitParts:
+        """The pieces of ``learn``'s fit on the aggregated D, unrun: the observation
+        statistics, the policy the fit starts from, and the BC and RND predictor fits as
+        functions (``FitParts``). ``first``: the fit on D0 (``bc_updates_initial`` /
+        ``rnd_updates_initial`` steps)."""
         bc_updates = (cfg.bc_updates_initial or cfg.bc_updates) if first else cfg.bc_updates
         rnd_updates = (cfg.rnd_updates_initial or cfg.rnd_updates) if first else cfg.rnd_updates
         k_init, k_bc, k_rnd = jax.random.split(key, 3)
@@ -265,13 +274,22 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         rows = fit_rows(s.buffer)
         fit_bc = lambda p: bc.train(policy_net, space, p, s.buffer, stats, k_bc, bc_updates,
                                     cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
+        fit_rnd = lambda: rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
+                                    stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
+        return FitParts(stats, policy, fit_bc, fit_rnd)
+
+    def fit(hp: HyperParams, s, key: jax.Array, first: bool, every_member, with_rnd):
+        """The fits of ``learn`` on the aggregated D: ``(stats, policy, bc loss [N], rnd,
+        rnd loss, the policy the fit started from)``. ``every_member`` (a traced bool, or
+        True) fits all N policy members, else member 0 alone (its minibatches as in the N
+        fit; the others as they were, the loss member 0's); ``with_rnd`` likewise for the
+        RND predictor."""
+        stats, policy, fit_bc, fit_rnd = fit_parts(hp, s, key, first)
 
         def first_member(p):
             p0, loss0 = fit_bc(jax.tree.map(lambda x: x[:1], p))
             return (jax.tree.map(lambda full, x: full.at[:1].set(x), p, p0),
                     jnp.broadcast_to(loss0, (cfg.n_members,)))
-        fit_rnd = lambda: rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
-                                    stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
         no_rnd = lambda: (s.rnd, jnp.zeros((), jnp.float32))
         fitted_policy, bc_loss = (fit_bc(policy) if every_member is True
                                   else jax.lax.cond(every_member, fit_bc, first_member, policy))
@@ -461,7 +479,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
     return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner,
-                   init_lanes)
+                   init_lanes, fit_parts)
 
 
 SHARED_FIT_FIELDS = ("bc_lr", "rnd_lr", "hindsight_prob")

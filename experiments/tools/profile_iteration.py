@@ -28,9 +28,9 @@ are those of the vmapped program (every lane stepping and fitting every member),
 ``--floors`` goes with ``--method-axis vmap`` only.
 
 Learning is then broken down, each part compiled and timed alone on the collected state
-(every lane, vmapped): ``Session.learn`` (statistics, BC, RND, thresholds), the BC fit as the
-session calls it (``bc.train`` on the buffer: minibatches gathered from D, normalised, the
-optimizer's clipping), and the RND fit likewise (``rnd.train``). What is left of learning
+(every lane, vmapped): ``Session.learn`` (statistics, BC, RND, thresholds), and the BC and
+RND fits the session itself builds (``Session.fit_parts``: ``bc.train`` / ``rnd.train`` on the
+buffer, minibatches gathered from D, normalised, the optimizer's clipping). What is left of learning
 after ``learn`` is the round's own bookkeeping around it (the buffer's append, counters,
 metrics); ``learn`` less the two fits is the statistics' and thresholds' passes over D.
 
@@ -205,33 +205,15 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
         print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
     print(f"collection: {executed / collect_s:,.0f} env steps/s executed against the bare step's "
           f"{executed / collect_floor:,.0f}; learning floor = BC {bc_floor:.2f} s + RND {rnd_floor:.2f} s")
-    learning_parts(cfg, hp, session, state, learn_s, bc_floor, rnd_floor)
+    learning_parts(hp, session, state, learn_s, bc_floor, rnd_floor)
 
 
-def learning_parts(cfg, hp, session, state, learn_s, bc_floor, rnd_floor) -> None:
+def learning_parts(hp, session, state, learn_s, bc_floor, rnd_floor) -> None:
     """Print learning broken down (module docstring): each part vmapped over methods and
     seeds as the vmapped program runs it, timed on its second call."""
-    from rnd_dagger_jax import bc, buffer as buffer_lib, networks, normalize, rnd
-
-    policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
-    heldout = cfg.threshold_rows == "heldout"
-
-    def inputs(s):
-        stats = normalize.compute_stats(s.buffer.obs, s.buffer.count)
-        rows = buffer_lib.training_rows(s.buffer, buffer_lib.heldout(s.buffer)) if heldout else None
-        return stats, rows
-
-    def bc_fit(hp_m, s):
-        stats, rows = inputs(s)
-        relabel = None if cfg.goal_slice is None else (cfg.goal_slice, cfg.achieved_slice, hp_m.hindsight_prob)
-        return bc.train(policy, cfg.action_space, s.policy, s.buffer, stats, s.key, cfg.bc_updates,
-                        cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
-
-    def rnd_fit(hp_m, s):
-        stats, rows = inputs(s)
-        target, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
-        return rnd.train(target, predictor, s.rnd, s.buffer, stats, s.key, cfg.rnd_updates,
-                         cfg.rnd_batch_size, rnd.input_spec(cfg), rows)
+    # the session's own fits (``Session.fit_parts``), with the keys its ``learn`` would split
+    bc_fit = lambda hp_m, s: (lambda f: f.fit_bc(f.start))(session.fit_parts(hp_m, s, s.key))
+    rnd_fit = lambda hp_m, s: session.fit_parts(hp_m, s, s.key).fit_rnd()
 
     # each part returns everything it computes (the refitted state, thresholds included):
     # what a program does not return, XLA drops from it

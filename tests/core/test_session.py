@@ -319,6 +319,27 @@ def test_first_fit_has_its_own_update_count():
     assert not np.array_equal(runs["long"]["bc_loss"][1], runs["first_long"]["bc_loss"][1])
 
 
+def test_fit_parts_are_the_fits_learn_runs(results):
+    """``Session.fit_parts`` (what the profiler times) is ``learn``'s own fit: run on the
+    same state and key, its BC and RND fits give the parameters and losses ``learn`` sets,
+    and the statistics it computes are the ones ``learn`` keeps."""
+    session, state, _ = results["rnd_dagger"]
+    s = jax.tree.map(lambda x: x[0], state)
+    key = jax.random.key(7)
+    learned, bc_loss, rnd_loss = jax.jit(lambda s: session.learn(HP, s, key))(s)
+    parts = jax.jit(lambda s: (lambda f: (f.stats, f.fit_bc(f.start), f.fit_rnd()))(
+        session.fit_parts(HP, s, key)))(s)
+    stats, (policy, bc_losses), (rnd_state, rnd_loss_parts) = parts
+    same = lambda a, b: jax.tree.map(np.testing.assert_array_equal, a, b)
+    same(stats, learned.stats)
+    same(policy.params, learned.policy.params)
+    same(rnd_state.predictor.params, learned.rnd.predictor.params)
+    np.testing.assert_array_equal(np.mean(bc_losses), bc_loss)
+    np.testing.assert_array_equal(rnd_loss_parts, rnd_loss)
+    assert not np.array_equal(policy.params["params"]["Dense_0"]["kernel"],
+                              s.policy.params["params"]["Dense_0"]["kernel"])  # it did train
+
+
 @pytest.mark.parametrize("branches", [True, False])
 def test_init_lanes_shares_d0_and_the_first_fit_and_equals_init_per_lane(branches):
     """``Session.init_lanes``: one seed's lanes of several methods (Ensemble-DAgger's N
