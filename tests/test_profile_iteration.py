@@ -7,10 +7,14 @@ import pytest
 from experiments.tools import profile_iteration as prof
 
 
-def test_tiny_run_prints_every_phase(capsys):
+def test_tiny_run_prints_every_phase(capsys, tmp_path):
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
-                      "--seeds", "2", "--floors"]) == 0
+                      "--seeds", "2", "--floors", "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
+    # --trace: one Perfetto trace a phase; on the CPU backend they hold no device lanes, said so
+    for phase in ("iterate", "collect", "evaluate"):
+        assert len(list((tmp_path / phase).rglob("perfetto_trace.json.gz"))) == 1, phase
+    assert "no device lanes in the traces (backend cpu): host events only" in out
     assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds" in out
     frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
     # T = 40 samples on 4 envs: at least 10 frames; RND-DAgger labels only the expert's, so

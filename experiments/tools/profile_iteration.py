@@ -65,6 +65,10 @@ def parse_args(argv):
     ap.add_argument("--collect-parts", action="store_true",
                     help="also time the collection returning each of its outputs alone (which of D's "
                          "rows' fields costs the time)")
+    ap.add_argument("--trace", default=None, metavar="DIR",
+                    help="also run the round, its collection and its evaluation once each under "
+                         "jax.profiler.trace (into DIR/<phase>) and print where their device time "
+                         "goes (experiments.tools.kernel_trace)")
     ap.add_argument("--method-axis", default="vmap",
                     help="the program's methods side by side (vmap, default) or one after another "
                          "(map, the benchmark's CPU default)")
@@ -125,9 +129,10 @@ def profile(args) -> int:
     batched_init, batched_step = benchmark.over_methods(session, args.method_axis, shares_first_fit(hp))
     (state, _), init_first, init_s = timed(jax.jit(batched_init), hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
-    _, *rows["iterate (one round)"] = timed(jax.jit(batched_step), hp, state)
-    (steps, episodes, _), *rows["collect"] = timed(both(collect), hp, state)
-    _, *rows["evaluate"] = timed(both(evaluate), hp, state)
+    programs = {"iterate (one round)": jax.jit(batched_step), "collect": both(collect), "evaluate": both(evaluate)}
+    _, *rows["iterate (one round)"] = timed(programs["iterate (one round)"], hp, state)
+    (steps, episodes, _), *rows["collect"] = timed(programs["collect"], hp, state)
+    _, *rows["evaluate"] = timed(programs["evaluate"], hp, state)
     learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
 
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
@@ -153,7 +158,25 @@ def profile(args) -> int:
         for name, pick in parts:
             print(f"| {name} | {timed(both(collect_returning(pick)), hp, state)[2]:.3g} |")
         print(f"| everything | {rows['collect'][1]:.3g} |")
+    if args.trace:
+        from experiments.tools import kernel_trace
+        seq = {"collect": sequential_steps(cfg, np.asarray(steps), np.asarray(episodes))[0],
+               "evaluate": cfg.eval_steps}
+        traced = []
+        for name, f in programs.items():
+            wall = kernel_trace.trace_call(f, hp, state, log_dir=f"{args.trace}/{name.split()[0]}")
+            traced.append((name, wall, seq.get(name), kernel_trace.summarize(f"{args.trace}/{name.split()[0]}")))
+        print(f"\nwhere the device time goes (one traced call each, compiled; traces in {args.trace})")
+        kernel_trace.print_summaries(traced)
     return 0
+
+
+def sequential_steps(cfg, steps, episodes):
+    """``(sequential env steps, envs a lane)`` of a round's collection (``floors``)."""
+    if cfg.wave_width:  # B = 1; the batch is E episodes a lane, for whole waves
+        waves = -(-int(episodes.max()) // cfg.wave_width)
+        return waves * cfg.episode_limit, cfg.wave_width
+    return int(steps.max()), cfg.n_envs
 
 
 def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> None:
@@ -166,14 +189,9 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
 
     ro = session.rollout
     lanes = int(np.prod(steps.shape))  # methods x seeds
-    n_envs, e = cfg.n_envs, cfg.n_eval_episodes
+    e = cfg.n_eval_episodes
     a_shape = action_shape(ro)
-
-    if cfg.wave_width:  # B = 1; the batch is E episodes a lane, for whole waves
-        waves = -(-int(episodes.max()) // cfg.wave_width)
-        n_envs, seq = cfg.wave_width, waves * cfg.episode_limit
-    else:
-        seq = int(steps.max())
+    seq, n_envs = sequential_steps(cfg, steps, episodes)
     executed = seq * lanes * n_envs
     labelled = int(steps.sum()) * (1 if cfg.wave_width else n_envs)
     collect_floor = bare_steps(ro, lanes * n_envs, seq, a_shape)
