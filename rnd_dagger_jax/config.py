@@ -44,6 +44,10 @@ class SessionConfig:
     initial_envs: Optional[int] = None  # envs driven by the expert for D0 (None: n_envs)
     capacity: Optional[int] = None  # None: N0 + K * T
     chunk_steps: int = 16  # env steps per inner lax.scan of the collection loop
+    # ``unroll`` of the collection's chunk scan and the evaluation's scan (``lax.scan``): the
+    # same frames in fewer loop trips (a GPU pays a launch latency a trip), each step's code
+    # inlined that many times more (compile time; MJX's step is most of HalfCheetah's)
+    scan_unroll: int = 1
     max_steps_per_iteration: Optional[int] = None  # None: 100 * ceil(T / B); a safety stop
     # Episodes side by side (``Rollout.collect_episodes``): 0, the B envs' loop above; E > 0
     # (B must be 1): a round's episodes run one after another as the protocol counts them
@@ -230,7 +234,7 @@ def validate_config(cfg: SessionConfig) -> None:
     spaces.validate_space(cfg.action_space)
     for name in (
         "n_envs", "samples_per_iteration", "n_iterations", "initial_steps", "chunk_steps",
-        "ensemble_size", "bc_updates", "bc_batch_size", "rnd_hidden", "rnd_out",
+        "scan_unroll", "ensemble_size", "bc_updates", "bc_batch_size", "rnd_hidden", "rnd_out",
         "rnd_updates", "rnd_batch_size", "n_eval_episodes", "eval_steps",
     ):
         _positive_int(cfg, name)

@@ -401,7 +401,8 @@ class Rollout:
                 return (carry, counters, added, stats, ev), frame
 
             (carry, counters, added, stats, ev), frames = jax.lax.scan(
-                frame_fn, (carry, counters, added, stats, ev), None, length=chunk)
+                frame_fn, (carry, counters, added, stats, ev), None, length=chunk,
+                unroll=self.cfg.scan_unroll)
             flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])  # [chunk*B, ...]
             into, _, _ = buffer_lib.add(
                 into, flat(frames.obs), flat(frames.action), flat(frames.rnd_input),
@@ -530,7 +531,8 @@ class Rollout:
             def chunk_body(cc):
                 t0, slots, lab, length, ended, staged, ev = cc
                 (slots, lab, length, ended, ev), recs = jax.lax.scan(
-                    advance, (slots, lab, length, ended, ev), t0 + jnp.arange(chunk, dtype=jnp.int32))
+                    advance, (slots, lab, length, ended, ev), t0 + jnp.arange(chunk, dtype=jnp.int32),
+                    unroll=self.cfg.scan_unroll)
                 staged = jax.tree.map(lambda a, r: jax.lax.dynamic_update_slice_in_dim(a, r, t0, 0),
                                       staged, recs)
                 return t0 + chunk, slots, lab, length, ended, staged, ev
@@ -630,7 +632,8 @@ class Rollout:
         def body(ev, _):
             return self.eval_land(ev, self.step_batch(ev.state, self.eval_act(act_fn, ev))), None
 
-        ev, _ = jax.lax.scan(body, self.eval_begin(key), None, length=self.cfg.eval_steps)
+        ev, _ = jax.lax.scan(body, self.eval_begin(key), None, length=self.cfg.eval_steps,
+                             unroll=self.cfg.scan_unroll)
         return self.eval_result(ev)
 
     # An evaluation in parts, so that a collection round can step its envs with it

@@ -15,7 +15,7 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     for phase in ("iterate", "collect", "evaluate"):
         assert len(list((tmp_path / phase).rglob("perfetto_trace.json.gz"))) == 1, phase
     assert "no device lanes in the traces (backend cpu): host events only" in out
-    assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds" in out
+    assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds, scan unroll 1" in out
     frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
     # T = 40 samples on 4 envs: at least 10 frames; RND-DAgger labels only the expert's, so
     # it may need more, up to the step cap (100 x ceil(T / B))
@@ -84,6 +84,7 @@ def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):
     (["--methods", "expert"], "--methods: expert not allowed; allowed: any of bc, dagger, lazy_dagger, "
      "hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
+    (["--unroll", "0"], "--unroll 0: allowed values are integers >= 1"),
     (["--method-axis", "pmap"], "--method-axis: 'pmap' not allowed; allowed: vmap, map"),
     (["--method-axis", "map", "--floors"],
      "--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)"),

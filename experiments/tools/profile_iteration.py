@@ -69,6 +69,9 @@ def parse_args(argv):
                     help="also run the round, its collection and its evaluation once each under "
                          "jax.profiler.trace (into DIR/<phase>) and print where their device time "
                          "goes (experiments.tools.kernel_trace)")
+    ap.add_argument("--unroll", type=int, default=1,
+                    help="SessionConfig.scan_unroll: the collection's chunk scan and the evaluation's "
+                         "unrolled this many steps (default 1)")
     ap.add_argument("--method-axis", default="vmap",
                     help="the program's methods side by side (vmap, default) or one after another "
                          "(map, the benchmark's CPU default)")
@@ -86,6 +89,7 @@ def parse_args(argv):
         raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
                          f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program)")
     cli.check_positive("--seeds", args.seeds)
+    cli.check_positive("--unroll", args.unroll)
     cli.check_seed(args.seed)
     return args
 
@@ -99,7 +103,7 @@ def profile(args) -> int:
     from rnd_dagger_jax.session import shares_first_fit
     mapped = args.method_axis == "map"
     cfg, hp, session = presets.method_session(args.env, args.methods, args.preset,
-                                              {"method_branches": mapped})
+                                              {"method_branches": mapped, "scan_unroll": args.unroll})
     ro = session.rollout
 
     def collect_returning(pick):
@@ -136,7 +140,7 @@ def profile(args) -> int:
     learn = rows["iterate (one round)"][1] - rows["collect"][1] - rows["evaluate"][1]
 
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
-          f"methods {','.join(args.methods)}, {args.seeds} seeds; collection frames per lane "
+          f"methods {','.join(args.methods)}, {args.seeds} seeds, scan unroll {cfg.scan_unroll}; collection frames per lane "
           f"(method x seed, max): {int(np.max(steps))}; methods {'mapped' if mapped else 'vmapped'}")
     print("| phase | first call, compile included (s) | run (s) | share of the round |")
     print("|---|---:|---:|---:|")

@@ -248,6 +248,34 @@ def test_waves_give_the_same_round_at_any_width(waves):
     np.testing.assert_allclose(b1.action[:n], b8.action[:n], atol=1e-5)
 
 
+@pytest.mark.parametrize("waves_on", [True, False])
+def test_scan_unroll_runs_the_same_session(waves_on, waves, dagger_run):
+    """``SessionConfig.scan_unroll`` (the collection's chunk scan and the evaluation's,
+    unrolled): the same frames in fewer loop trips, so the same rows, counts and task
+    performance as the fixtures' sessions without it, with episodes side by side
+    (RND-DAgger) and one env after another (DAgger), 8-frame chunks unrolled 3 (not a
+    divisor)."""
+    if waves_on:
+        method, hp, kw, n_seeds = "rnd_dagger", HyperParams.create(method="rnd_dagger", lambda_factor=1.0), \
+            dict(wave_width=8, episode_limit=40, n_iterations=1), 1
+        b1, m1 = waves[8]
+    else:
+        method, hp, kw, n_seeds = "dagger", HyperParams.create(beta0=0.5), {}, 2
+        state1, m1 = dagger_run
+        b1 = jax.tree.map(lambda x: np.asarray(x[0]), state1.buffer)
+    state, hist = run_seeds(make_session(ENV, EXPERT, config(method, scan_unroll=3, **kw), hp), hp,
+                            seed_keys(0, n_seeds))
+    b, m = jax.tree.map(lambda x: np.asarray(x[0]), state.buffer), metrics_to_numpy(hist)
+    assert int(m1["labels_added"][1, 0]) == 80
+    for k in ("labels_added", "round_frames", "collection_steps", "episodes_started", "context_switches",
+              "total_expert_time", "dataset_size", "task_performance"):
+        np.testing.assert_array_equal(m1[k], m[k], err_msg=k)
+    n = int(b1.count)
+    assert n == int(b.count) and n >= 160
+    np.testing.assert_array_equal(b1.episode[:n], b.episode[:n])
+    np.testing.assert_allclose(b1.obs[:n], b.obs[:n], atol=1e-6)
+
+
 def test_waves_take_episodes_in_turn(waves):
     """The round's rows come episode after episode (ids increasing from the round's first,
     frames increasing within each), and its frames are the episodes' frames up to the

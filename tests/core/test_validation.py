@@ -37,6 +37,12 @@ def test_non_positive_T(value):
         f"SessionConfig.samples_per_iteration = {value} is invalid; allowed: an int > 0")
 
 
+@pytest.mark.parametrize("value", [0, 2.0, True])
+def test_scan_unroll_is_a_positive_int(value):
+    assert error_of(cfg(scan_unroll=value)) == (
+        f"SessionConfig.scan_unroll = {value!r} is invalid; allowed: an int > 0")
+
+
 @pytest.mark.parametrize("name", ["bc_updates_initial", "rnd_updates_initial"])
 def test_first_fit_updates(name):
     assert error_of(cfg(**{name: 0})) == (
