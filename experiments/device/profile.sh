@@ -7,7 +7,7 @@
 # its bare MJX chains compile for minutes: floors.sh times them apart); TRACE=1 adds --trace
 # (where each phase's device time goes), its Perfetto traces returned as
 # $OUT/trace-<env>-<phase>.json.gz. Carry .whl. Each env's table comes back as
-# $OUT/profile-<env>.txt.
+# $OUT/profile-<env>$SUFFIX.txt (SUFFIX, default empty, keeps two runs of one env apart).
 #   ENVS=racecar,halfcheetah BUDGET_S=570 bash experiments/device/profile.sh
 set -o pipefail
 start=$(date +%s); budget=${BUDGET_S:-570}
@@ -18,10 +18,10 @@ for env in $(echo ${ENVS:-racecar,halfcheetah} | tr , ' '); do
   if [ $left -le 30 ]; then echo "profile.sh: no time left for $env"; break; fi
   opts=(); [ "${FLOORS:-1}" = 1 ] && opts+=(--floors); [ "${TRACE:-0}" = 1 ] && opts+=(--trace $PWD/traces/$env)
   timeout --signal=INT --kill-after=10 $left python3 -m experiments.tools.profile_iteration --env $env \
-    --preset ${PRESET:-paper} --seeds ${SEEDS:-8} "${opts[@]}" ${EXTRA---collect-parts} 2>&1 | tee $OUT/profile-$env.txt
+    --preset ${PRESET:-paper} --seeds ${SEEDS:-8} "${opts[@]}" ${EXTRA---collect-parts} 2>&1 | tee $OUT/profile-$env${SUFFIX}.txt
   echo "profile.sh: $env exited with $? after $(( $(date +%s) - start )) s"
   for f in $(find traces/$env -name perfetto_trace.json.gz 2>/dev/null); do  # traces/<env>/<phase>/plugins/...
-    phase=${f#traces/$env/}; cp $f $OUT/trace-$env-${phase%%/*}.json.gz
+    phase=${f#traces/$env/}; cp $f $OUT/trace-$env${SUFFIX}-${phase%%/*}.json.gz
   done
 done
 if [ "${COMPILE_PARTS:-0}" = 1 ]; then
