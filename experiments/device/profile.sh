@@ -16,7 +16,7 @@ nvidia-smi -L
 for env in $(echo ${ENVS:-racecar,halfcheetah} | tr , ' '); do
   left=$(( budget - ($(date +%s) - start) - 10 ))
   if [ $left -le 30 ]; then echo "profile.sh: no time left for $env"; break; fi
-  opts=(); [ "${FLOORS:-1}" = 1 ] && opts+=(--floors); [ "${TRACE:-0}" = 1 ] && opts+=(--trace $PWD/traces/$env)
+  rm -rf traces/$env; opts=(); [ "${FLOORS:-1}" = 1 ] && opts+=(--floors); [ "${TRACE:-0}" = 1 ] && opts+=(--trace $PWD/traces/$env)
   timeout --signal=INT --kill-after=10 $left python3 -m experiments.tools.profile_iteration --env $env \
     --preset ${PRESET:-paper} --seeds ${SEEDS:-8} "${opts[@]}" ${EXTRA---collect-parts} 2>&1 | tee $OUT/profile-$env${SUFFIX}.txt
   echo "profile.sh: $env exited with $? after $(( $(date +%s) - start )) s"
