@@ -9,7 +9,7 @@ from experiments.tools import profile_iteration as prof
 
 def test_tiny_run_prints_every_phase(capsys, tmp_path):
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
-                      "--seeds", "2", "--floors", "--trace", str(tmp_path)]) == 0
+                      "--seeds", "2", "--floors", "--collect-parts", "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     # --trace: one Perfetto trace a phase; on the CPU backend they hold no device lanes, said so
     for phase in ("iterate", "collect", "evaluate"):
@@ -46,12 +46,7 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     assert rest == pytest.approx(learn - bc_fit - rnd_fit, rel=1e-3, abs=1e-3)
     learning = float(re.search(rf"\| learning \| {num} \|", out).group(1))
     assert book == pytest.approx(learning - learn, rel=1e-3, abs=1e-3)
-
-
-def test_collect_parts_times_the_collection_returning_each_output(capsys):
-    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "dagger", "--seeds", "1",
-                      "--collect-parts"]) == 0
-    out = capsys.readouterr().out
+    # --collect-parts: the collection returning one output at a time, in this order
     table = out[out.index("collection returning one of its outputs"):]
     names = [line.split("|")[1].strip() for line in table.splitlines()[3:] if line.startswith("| ")]
     assert names == ["the counts alone", "the counters", "the carry", "D's count", "D's obs", "D's action",
