@@ -91,10 +91,11 @@ def summarize(path: str, top: int = 8) -> TraceSummary:
         return TraceSummary(None, [], 0, 0, 0.0, 0.0, [])
     pid = device_pids[0]  # the first device: a session's programs run on one
     spans = [e for e in events if e.get("ph") == "X" and e.get("pid") == pid and "dur" in e]
-    per_thread = collections.Counter(threads.get((pid, e.get("tid")), str(e.get("tid"))) for e in spans)
+    thread = lambda e: threads.get((pid, e.get("tid")), str(e.get("tid")))
+    per_thread = collections.Counter(thread(e) for e in spans)
     streams = {t for t in per_thread if t.startswith("Stream")}
     if streams:
-        spans = [e for e in spans if threads.get((pid, e.get("tid")), str(e.get("tid"))) in streams]
+        spans = [e for e in spans if thread(e) in streams]
     intervals = [(float(e["ts"]), float(e["ts"]) + float(e["dur"])) for e in spans]
     copies = sum(1 for e in spans if COPY.search(e.get("name", "")))
     totals, counts = collections.Counter(), collections.Counter()

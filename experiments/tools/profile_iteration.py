@@ -168,8 +168,9 @@ def profile(args) -> int:
                "evaluate": cfg.eval_steps}
         traced = []
         for name, f in programs.items():
-            wall = kernel_trace.trace_call(f, hp, state, log_dir=f"{args.trace}/{name.split()[0]}")
-            traced.append((name, wall, seq.get(name), kernel_trace.summarize(f"{args.trace}/{name.split()[0]}")))
+            folder = f"{args.trace}/{name.split()[0]}"  # iterate, collect, evaluate
+            wall = kernel_trace.trace_call(f, hp, state, log_dir=folder)
+            traced.append((name, wall, seq.get(name), kernel_trace.summarize(folder)))
         print(f"\nwhere the device time goes (one traced call each, compiled; traces in {args.trace})")
         kernel_trace.print_summaries(traced)
     return 0
@@ -234,8 +235,12 @@ def learning_parts(hp, session, state, learn_s, bc_floor, rnd_floor) -> None:
     """Print learning broken down (module docstring): each part vmapped over methods and
     seeds as the vmapped program runs it, timed on its second call."""
     # the session's own fits (``Session.fit_parts``), with the keys its ``learn`` would split
-    bc_fit = lambda hp_m, s: (lambda f: f.fit_bc(f.start))(session.fit_parts(hp_m, s, s.key))
-    rnd_fit = lambda hp_m, s: session.fit_parts(hp_m, s, s.key).fit_rnd()
+    def bc_fit(hp_m, s):
+        parts = session.fit_parts(hp_m, s, s.key)
+        return parts.fit_bc(parts.start)
+
+    def rnd_fit(hp_m, s):
+        return session.fit_parts(hp_m, s, s.key).fit_rnd()
 
     # each part returns everything it computes (the refitted state, thresholds included):
     # what a program does not return, XLA drops from it
