@@ -213,10 +213,17 @@ class RaceCar:
         crossed_n = jnp.zeros((), jnp.int32)
         finished = jnp.zeros((), bool)
         c, s_ = jnp.cos(car0.yaw), jnp.sin(car0.yaw)
-        for _ in range(p.substeps):
+        def frame(_, x):
+            car, c, s_, crossed_n, finished = x
             car, c, s_, crossed, fin = substep(car, c, s_, keys, p, g, walls)
-            crossed_n = crossed_n + crossed.astype(jnp.int32)
-            finished = finished | fin
+            return car, c, s_, crossed_n + crossed.astype(jnp.int32), finished | fin
+        x = (car, c, s_, crossed_n, finished)
+        if p.substep_loop:
+            x = jax.lax.fori_loop(0, p.substeps, frame, x)
+        else:
+            for i in range(p.substeps):
+                x = frame(i, x)
+        car, c, s_, crossed_n, finished = x
         yaw = jnp.arctan2(s_, c)  # wrapped to [-pi, pi]
         car = car.replace(yaw=yaw.astype(jnp.float32))
         roll, pitch = attitude(car, g, car0.roll, p)

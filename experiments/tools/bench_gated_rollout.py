@@ -1,6 +1,7 @@
 """The session's gated rollout against a raw env step and a plain policy rollout.
 
     python -m experiments.tools.bench_gated_rollout --env halfcheetah --batches 128,4096 [--frames 128]
+    python -m experiments.tools.bench_gated_rollout --env racecar --batches 2560 --substeps loop,unrolled
 
 Three loops of the same number of frames at the same batch, each one jitted ``lax.scan``:
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 
 import jax
 import jax.numpy as jnp
@@ -74,38 +76,65 @@ def measure(env_name: str, n_envs: int, frames: int, repeats: int = 3, env_exper
         return ro.collect("rnd_dagger", hp, lrn, 1.0, carry, buf, Counters.zeros(),
                           cfg.samples_per_iteration, frames)
 
+    t0 = time.perf_counter()
+    jax.block_until_ready(gated(state.carry, state.buffer))
+    first_gated = time.perf_counter() - t0
     t_raw = best_time(raw, state.carry.env_state, repeats=repeats)
     t_plain = best_time(plain, state.carry, repeats=repeats)
     t_gated = best_time(gated, state.carry, state.buffer, repeats=repeats)
     steps = n_envs * frames
     return {"env": env_name, "n_envs": n_envs, "frames": frames,
             "raw_steps_per_s": steps / t_raw, "plain_steps_per_s": steps / t_plain,
-            "gated_steps_per_s": steps / t_gated,
+            "gated_steps_per_s": steps / t_gated, "gated_first_call_s": first_gated,
             "gated_over_raw_time": t_gated / t_raw, "gated_over_plain_time": t_gated / t_plain}
 
 
-def main() -> None:
+SUBSTEPS = {"loop": True, "unrolled": False}
+
+
+def racecar_with(substep_loop: bool):
+    """RaceCar and its oracle, the physics substeps in the given form."""
+    from envs.racecar import RaceCar, RaceCarParams, make_expert
+    env = RaceCar(RaceCarParams(substep_loop=substep_loop))
+    return env, make_expert(env)
+
+
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="pointreach", choices=presets.ENVS + presets.TEST_ENVS)
     ap.add_argument("--batches", default="16,256")
     ap.add_argument("--frames", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--policy-hidden", default=None, help="policy widths, e.g. 256,256 (default: the preset's)")
+    ap.add_argument("--substeps", default=None,
+                    help="RaceCar only: its physics substeps in each of these forms, a row each "
+                         "(comma-separated: loop, unrolled; default: the env's own)")
     ap.add_argument("--json", default=None, help="write the rows here")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    forms = [None]
+    if args.substeps is not None:
+        if args.env != "racecar":
+            raise ValueError(f"--substeps: allowed with --env racecar only, not {args.env!r}")
+        forms = args.substeps.split(",")
+        bad = [f for f in forms if f not in SUBSTEPS]
+        if bad or not forms:
+            raise ValueError(f"--substeps: {', '.join(bad)!r} not allowed; allowed: loop, unrolled")
     dev = jax.devices()[0]
     print(f"jax {jax.__version__} on {dev.platform}: {dev.device_kind}")
-    print("| env | batch | frames | raw env.step steps/s | plain policy steps/s | gated steps/s | gated/raw time | gated/plain time |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| env | substeps | batch | frames | raw env.step steps/s | plain policy steps/s | gated steps/s | "
+          "gated/raw time | gated/plain time | gated first call (s) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     rows = []
-    built = presets.ENV_SPECS[args.env].build()
-    for b in [int(x) for x in args.batches.split(",")]:
-        hidden = None if args.policy_hidden is None else [int(w) for w in args.policy_hidden.split(",")]
-        r = measure(args.env, b, args.frames, args.repeats, built, policy_hidden=hidden)
-        rows.append(r)
-        print(f"| {r['env']} | {b} | {r['frames']} | {r['raw_steps_per_s']:.3g} | {r['plain_steps_per_s']:.3g} | "
-              f"{r['gated_steps_per_s']:.3g} | {r['gated_over_raw_time']:.2f} | {r['gated_over_plain_time']:.2f} |",
-              flush=True)
+    for form in forms:
+        built = presets.ENV_SPECS[args.env].build() if form is None else racecar_with(SUBSTEPS[form])
+        for b in [int(x) for x in args.batches.split(",")]:
+            hidden = None if args.policy_hidden is None else [int(w) for w in args.policy_hidden.split(",")]
+            r = measure(args.env, b, args.frames, args.repeats, built, policy_hidden=hidden)
+            r["substeps"] = form or "default"
+            rows.append(r)
+            print(f"| {r['env']} | {r['substeps']} | {b} | {r['frames']} | {r['raw_steps_per_s']:.3g} | "
+                  f"{r['plain_steps_per_s']:.3g} | {r['gated_steps_per_s']:.3g} | {r['gated_over_raw_time']:.2f} | "
+                  f"{r['gated_over_plain_time']:.2f} | {r['gated_first_call_s']:.1f} |", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"jax_version": jax.__version__, "device": f"{dev.platform}: {dev.device_kind}", "rows": rows}, f, indent=1)

@@ -371,3 +371,29 @@ def test_render_session_writes_a_png(tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="expected"):
         render_session(pos, expert[:, :2], done, str(path))
+
+
+def test_substeps_in_a_loop_drive_the_laps_the_unrolled_substeps_drive():
+    """``RaceCarParams.substep_loop`` changes how XLA compiles a decision, not the game:
+    oracle laps from perturbed starts end on the same frames with the same rewards, and the
+    observations agree to float rounding (grown over 200 decisions: under 1e-3)."""
+    from envs.racecar import RaceCarParams
+    runs = []
+    for loop in (True, False):
+        env = RaceCar(RaceCarParams(substep_loop=loop))
+        expert = make_expert(env)
+
+        def run(key, env=env, expert=expert):
+            s = jax.vmap(env.reset_perturbed)(jax.random.split(key, 16))
+
+            def frame(s, k):
+                s = jax.vmap(env.step)(s, jax.vmap(expert)(s, jax.random.split(k, 16)))
+                return s, (s.obs, s.done, s.reward)
+            return jax.lax.scan(frame, s, jax.random.split(key, 200))[1]
+        runs.append(jax.jit(run)(jax.random.key(3)))
+    (obs_l, done_l, rew_l), (obs_u, done_u, rew_u) = runs
+    assert np.asarray(done_l).sum() > 0  # the comparison covers episode ends
+    np.testing.assert_array_equal(done_l, done_u)
+    np.testing.assert_array_equal(rew_l, rew_u)
+    np.testing.assert_allclose(obs_l, obs_u, atol=1e-3)
+    assert RaceCar().params.substep_loop is True
