@@ -11,10 +11,13 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
                       "--seeds", "2", "--floors", "--collect-parts", "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    # --trace: one Perfetto trace a phase; on the CPU backend they hold no device lanes, said so
+    # --trace: one Perfetto trace a phase; on the CPU backend their lanes are XLA:CPU's thunks
     for phase in ("iterate", "collect", "evaluate"):
         assert len(list((tmp_path / phase).rglob("perfetto_trace.json.gz"))) == 1, phase
-    assert "no device lanes in the traces (backend cpu): host events only" in out
+    assert "device lanes: /host:CPU (XLA:CPU thunks)" in out
+    for phase in ("iterate (one round)", "collect", "evaluate"):
+        row = re.search(rf"^\| {re.escape(phase)} \| [\d.]+ \| [\d.]+ \| \d+% \| (\d+) \| 0 \| ", out, re.M)
+        assert row and int(row.group(1)) > 0, phase
     assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds, scan unroll 1" in out
     frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
     # T = 40 samples on 4 envs: at least 10 frames; RND-DAgger labels only the expert's, so
@@ -47,7 +50,7 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     learning = float(re.search(rf"\| learning \| {num} \|", out).group(1))
     assert book == pytest.approx(learning - learn, rel=1e-3, abs=1e-3)
     # --collect-parts: the collection returning one output at a time, in this order
-    table = out[out.index("collection returning one of its outputs"):]
+    table = out[out.index("collection returning one of its outputs"):out.index("where the device time goes")]
     names = [line.split("|")[1].strip() for line in table.splitlines()[3:] if line.startswith("| ")]
     assert names == ["the counts alone", "the counters", "the carry", "D's count", "D's obs", "D's action",
                      "D's rnd_input", "D's episode", "D's t", "everything"]

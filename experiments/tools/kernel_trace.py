@@ -10,7 +10,11 @@ the copies (names with ``memcpy``/``memset``: a ``while`` loop's condition is re
 host every trip), and the kernels by total time. ``profile_iteration --trace DIR`` prints this
 for a round's collection, evaluation and learning, so that a phase's distance from its floor
 can be read as launches (many short kernels, an idle device) or as work (busy, few kernels).
-On a CPU backend the trace holds host events only: ``summarize`` returns ``device=None``.
+On a CPU backend there is no device process: the lanes are then XLA:CPU's thunks, the host
+events that carry an ``hlo_op`` (each fusion, copy or library call of the executable, on
+whichever host thread ran it), so a CPU trace says which fusion holds the time (RaceCar's
+unrolled substeps were found so: BENCHMARKS.md, "RaceCar's substeps"); with neither,
+``summarize`` returns ``device=None``.
 """
 
 from __future__ import annotations
@@ -87,11 +91,16 @@ def summarize(path: str, top: int = 8) -> TraceSummary:
         elif e.get("name") == "thread_name":
             threads[(e["pid"], e.get("tid"))] = e["args"]["name"]
     device_pids = sorted(pid for pid, name in procs.items() if DEVICE.search(name))
-    if not device_pids:
-        return TraceSummary(None, [], 0, 0, 0.0, 0.0, [])
-    pid = device_pids[0]  # the first device: a session's programs run on one
-    spans = [e for e in events if e.get("ph") == "X" and e.get("pid") == pid and "dur" in e]
-    thread = lambda e: threads.get((pid, e.get("tid")), str(e.get("tid")))
+    timed = [e for e in events if e.get("ph") == "X" and "dur" in e]
+    if device_pids:
+        pid = device_pids[0]  # the first device: a session's programs run on one
+        device, spans = procs[pid], [e for e in timed if e.get("pid") == pid]
+    else:  # XLA:CPU: the executable's thunks, on the host's threads
+        spans = [e for e in timed if "hlo_op" in (e.get("args") or {}) and not e["name"].startswith("end: ")]
+        if not spans:
+            return TraceSummary(None, [], 0, 0, 0.0, 0.0, [])
+        device = f"{procs.get(spans[0]['pid'], 'host')} (XLA:CPU thunks)"
+    thread = lambda e: threads.get((e.get("pid"), e.get("tid")), str(e.get("tid")))
     per_thread = collections.Counter(thread(e) for e in spans)
     streams = {t for t in per_thread if t.startswith("Stream")}
     if streams:
@@ -105,7 +114,7 @@ def summarize(path: str, top: int = 8) -> TraceSummary:
             counts[e["name"]] += 1
     span = (max(e for _, e in intervals) - min(s for s, _ in intervals)) if intervals else 0.0
     return TraceSummary(
-        device=procs[pid], threads=sorted(per_thread.items()), kernels=len(spans) - copies,
+        device=device, threads=sorted(per_thread.items()), kernels=len(spans) - copies,
         copies=copies, busy_us=_union(intervals), span_us=span,
         top=[(name, counts[name], us) for name, us in totals.most_common(top)])
 
@@ -113,8 +122,10 @@ def summarize(path: str, top: int = 8) -> TraceSummary:
 def print_summaries(rows, out=print) -> None:
     """``rows``: ``(phase, wall s, sequential steps or None, TraceSummary)``."""
     if all(s.device is None for *_, s in rows):
-        out(f"no device lanes in the traces (backend {jax.default_backend()}): host events only")
+        out(f"no device lanes and no XLA:CPU thunks in the traces (backend {jax.default_backend()}): "
+            "host events only")
         return
+    out(f"device lanes: {'; '.join(sorted({s.device for *_, s in rows if s.device}))}")
     out("| phase | wall (ms) | device busy (ms) | busy / wall | kernels | copies | kernels a sequential step |")
     out("|---|---:|---:|---:|---:|---:|---:|")
     for phase, wall, seq, s in rows:
