@@ -218,7 +218,8 @@ class RaceCar:
             car, c, s_, crossed, fin = substep(car, c, s_, keys, p, g, walls)
             return car, c, s_, crossed_n + crossed.astype(jnp.int32), finished | fin
         x = (car, c, s_, crossed_n, finished)
-        if p.substep_loop:
+        loop = p.substep_loop if p.substep_loop is not None else jax.default_backend() == "cpu"
+        if loop:
             x = jax.lax.fori_loop(0, p.substeps, frame, x)
         else:
             for i in range(p.substeps):

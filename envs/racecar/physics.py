@@ -15,6 +15,8 @@ All functions here work on one car; ``vmap`` them for a batch.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -30,11 +32,13 @@ class RaceCarParams:
     # timing
     decision_dt: float = 0.1  # one action every 6 frames of 1/60 s (the paper's 60 fps)
     substeps: int = struct.field(pytree_node=False, default=6)
-    # The substeps as a ``lax.fori_loop`` (one compiled substep) or, False, unrolled. Unrolled,
-    # XLA's CPU backend fuses the whole substep chain into each of the observation's entries
-    # and recomputes it there: a gated frame at 2,560 envs took 24.6 ms against 12.1 ms in the
-    # loop, and compiled in 15.7 s against 5.2 s (BENCHMARKS.md, "RaceCar's substeps").
-    substep_loop: bool = struct.field(pytree_node=False, default=True)
+    # The substeps as a ``lax.fori_loop`` (True: one compiled substep) or unrolled (False);
+    # None: the loop on a CPU backend, unrolled on others. Unrolled, XLA's CPU backend fuses
+    # the whole substep chain into each of the observation's entries and recomputes it there
+    # (RaceCar's gated rollout 1.5-2.3x slower, its compile about 2x longer); on a GPU the
+    # loop's six trips launch each substep's kernels six times (the gated rollout at 2,560
+    # envs 1.78x slower on one H200) (BENCHMARKS.md, "RaceCar's substeps").
+    substep_loop: Optional[bool] = struct.field(pytree_node=False, default=None)
     max_steps: int = 600  # time limit of a lap, in decisions (60 s)
     stuck_steps: int = 80  # no checkpoint for this many decisions (8 s): stuck, the episode ends
     # car

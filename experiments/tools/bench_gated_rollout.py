@@ -11,6 +11,11 @@ Three loops of the same number of frames at the same batch, each one jitted ``la
   RND error on the history window, the gate with its W counter, auto-reset and the writes
   into the dataset buffer. The threshold is set out of reach so the learner drives every
   frame, as in the two other loops (the expert's action is computed at every frame anyway).
+
+Each row also gives the seconds of the gated loop's first call (its compilation included).
+``--substeps`` (RaceCar only) times RaceCar's physics substeps in each given form, a row each
+(``RaceCarParams.substep_loop``: ``loop``, a ``lax.fori_loop``, the CPU's default; ``unrolled``,
+other backends' default).
 """
 
 from __future__ import annotations
