@@ -397,8 +397,9 @@ def test_substeps_in_a_loop_drive_the_laps_the_unrolled_substeps_drive():
     np.testing.assert_array_equal(rew_l, rew_u)
     np.testing.assert_allclose(obs_l, obs_u, atol=1e-3)
     # the default: the loop on a CPU backend (one substep in the step's jaxpr), unrolled elsewhere
-    assert RaceCar().params.substep_loop is None and jax.default_backend() == "cpu"
+    assert RaceCar().params.substep_loop is None
     state = ENV.reset(jax.random.key(0))
     scans = lambda env: str(jax.make_jaxpr(env.step)(state, jnp.zeros(4))).count("scan[")
-    assert scans(ENV) == scans(RaceCar(RaceCarParams(substep_loop=True))) == 1
+    assert scans(RaceCar(RaceCarParams(substep_loop=True))) == 1
     assert scans(RaceCar(RaceCarParams(substep_loop=False))) == 0
+    assert scans(ENV) == (1 if jax.default_backend() == "cpu" else 0)
