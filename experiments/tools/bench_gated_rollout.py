@@ -122,7 +122,7 @@ def main(argv=None) -> None:
             raise ValueError(f"--substeps: allowed with --env racecar only, not {args.env!r}")
         forms = args.substeps.split(",")
         bad = [f for f in forms if f not in SUBSTEPS]
-        if bad or not forms:
+        if bad:
             raise ValueError(f"--substeps: {', '.join(bad)!r} not allowed; allowed: loop, unrolled")
     dev = jax.devices()[0]
     print(f"jax {jax.__version__} on {dev.platform}: {dev.device_kind}")

@@ -6,8 +6,8 @@ trace: the events on the device's streams (process ``/device:GPU:N``, threads
 ``Stream ...``; every thread of the device process if none is so named) are its kernels and
 copies. It reports how many there were, how long the device was busy (the union of their
 intervals, so overlapping streams count once) against the span from the first to the last,
-the copies (names with ``memcpy``/``memset``: a ``while`` loop's condition is read back by the
-host every trip), and the kernels by total time. ``profile_iteration --trace DIR`` prints this
+the copies (names with ``memcpy``/``memset``: device-to-device copies of loop carries, and
+the host's reads, such as a ``while`` loop's condition each trip), and the kernels by total time. ``profile_iteration --trace DIR`` prints this
 for a round's collection, evaluation and learning, so that a phase's distance from its floor
 can be read as launches (many short kernels, an idle device) or as work (busy, few kernels).
 On a CPU backend there is no device process: the lanes are then XLA:CPU's thunks, the host
