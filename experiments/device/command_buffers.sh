@@ -22,7 +22,8 @@ run() {  # run NAME CMD...: bounded by the budget, its output in $OUT/cb-$varian
   local name=$1; shift
   local left=$(( budget - ($(date +%s) - start) - 10 ))
   if [ $left -le 20 ]; then echo "command_buffers.sh: no time left for $variant $name"; return 1; fi
-  XLA_FLAGS="$base_flags ${FLAGS[$variant]}" timeout --signal=INT --kill-after=10 $left "$@" 2>&1 \
+  local flags=$(echo $base_flags ${FLAGS[$variant]})  # XLA reads a value not starting with -- as a file
+  XLA_FLAGS=$flags timeout --signal=INT --kill-after=10 $left "$@" 2>&1 \
     | tee $OUT/cb-$variant-$name.txt
   local rc=$?
   echo "command_buffers.sh: $variant $name exited with $rc after $(( $(date +%s) - start )) s"
@@ -30,7 +31,7 @@ run() {  # run NAME CMD...: bounded by the budget, its output in $OUT/cb-$varian
 }
 probe="import jax, jax.numpy as jnp; print(jax.__version__, jax.devices(), jax.jit(lambda x: jax.lax.while_loop(lambda c: c[0] < 10, lambda c: (c[0] + 1, c[1] * 2.0), (0, x)))(jnp.float32(1.0)))"
 for variant in ${VARIANTS:-default while}; do
-  echo "== $variant: XLA_FLAGS=$base_flags ${FLAGS[$variant]}"
+  echo "== $variant: XLA_FLAGS=$(echo $base_flags ${FLAGS[$variant]})"
   if ! run parse python3 -c "$probe"; then
     [ "$variant" = while ] || continue  # older flag parsers take no +: the whole list
     FLAGS[while]="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
