@@ -27,7 +27,8 @@ as soon as its init is compiled. ``--compile-stages`` compiles a program's stage
 one after another (``in-turn``, the CPU default: init is ready soonest, and the run's cores
 are not taken by the other stages' compiles).
 ``--programs`` groups an env's methods into compiled programs (``presets.method_groups``):
-``per-env`` (default) or ``split``; ``--method-axis`` runs a program's methods side by side
+``per-env`` (default) or ``split``, for every env or per env (``per-env,racecar=split``:
+``presets.programs_by_env``); ``--method-axis`` runs a program's methods side by side
 (``vmap``, the accelerator default) or one after another, each lane computing only what its
 method reads (``map``, the CPU default: ``over_methods``, ``SessionConfig.method_branches``).
 ``--first-fit`` computes each seed's D0 and first fit once for all the lanes of a program
@@ -107,7 +108,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                         "program up to the CPU count)")
     p.add_argument("--programs", default="auto",
                    help="an env's methods as compiled programs: per-env (one program; default) or "
-                        "split (Ensemble-DAgger apart; default on a CPU with --method-axis vmap)")
+                        "split (Ensemble-DAgger apart; default on a CPU with --method-axis vmap); "
+                        "per env with ENV=GROUPING entries, e.g. per-env,racecar=split,maze=split")
     p.add_argument("--method-axis", default="auto",
                    help="an env's methods in one program: map (one after another; CPU default) "
                         "or vmap (side by side; accelerator default)")
@@ -172,8 +174,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             raise BadInput(f"--devices {args.devices}: allowed 1..{visible} (devices visible: {visible})")
     if args.compiler_options not in COMPILER_CHOICES:
         raise BadInput(f"--compiler-options {args.compiler_options!r}: allowed: {', '.join(COMPILER_CHOICES)}")
-    if args.programs not in ("auto",) + presets.PROGRAMS:
-        raise BadInput(f"--programs {args.programs!r}: allowed: auto, {', '.join(presets.PROGRAMS)}")
+    try:  # each env's grouping; "auto" resolved below
+        groups = presets.programs_by_env(args.programs, envs, ("auto",) + presets.PROGRAMS, "auto")
+    except ValueError as e:
+        raise BadInput(f"--programs {e}") from None
     if args.method_axis not in ("auto",) + METHOD_AXES:
         raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
     if args.first_fit not in FIRST_FITS:
@@ -184,7 +188,7 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--compile-stages {args.compile_stages!r}: allowed: {', '.join(COMPILE_STAGES)}")
     if args.runs not in RUNS:
         raise BadInput(f"--runs {args.runs!r}: allowed: {', '.join(RUNS)}")
-    if args.preset is None or "auto" in (args.programs, args.method_axis, args.compile_stages):
+    if args.preset is None or "auto" in (args.method_axis, args.compile_stages, *groups.values()):
         if gpu_present is None:
             import jax
             gpu_present = jax.default_backend() == "gpu"
@@ -195,11 +199,15 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             args.compile_stages = "at-once" if gpu_present else "in-turn"
         if args.method_axis == "auto":
             args.method_axis = "vmap" if gpu_present else "map"
-        if args.programs == "auto":
-            # one program per env, unless a CPU runs its methods side by side, where every
-            # lane would train Ensemble-DAgger's N policies (with lanes mapped, each trains
-            # only what its method reads: SessionConfig.method_branches)
-            args.programs = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
+        # one program per env, unless a CPU runs its methods side by side, where every
+        # lane would train Ensemble-DAgger's N policies (with lanes mapped, each trains
+        # only what its method reads: SessionConfig.method_branches)
+        auto = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
+        groups = {e: auto if g == "auto" else g for e, g in groups.items()}
+    args.program_groups = groups  # env -> split | per-env
+    # as the run descriptor records it: one grouping, or each env's where they differ
+    args.programs = (next(iter(groups.values())) if len(set(groups.values())) == 1
+                     else ",".join(f"{e}={g}" for e, g in groups.items()))
     if args.bc_session == "auto":
         # mapped lanes: a BC lane costs K evaluations (it skips the refits), less than the
         # derived row's program costs to compile on a CPU (BENCHMARKS.md)
@@ -889,7 +897,7 @@ def check_first_fit(args) -> None:
     from experiments.runner import presets
     from rnd_dagger_jax.session import SHARED_FIT_FIELDS, shares_first_fit
     for e in args.envs:
-        for group in presets.method_groups([m for m in args.methods if m != "expert"], args.programs):
+        for group in presets.method_groups([m for m in args.methods if m != "expert"], args.program_groups[e]):
             _, _, lanes = program_lanes(e, group, args)
             _, hp, _ = presets.method_batch(e, lanes, args.preset, args.overrides, args.choices)
             if not shares_first_fit(hp):
@@ -1032,7 +1040,7 @@ def build_programs(args, run: dict) -> list:
     learners = [m for m in args.methods if m != "expert"]
     programs = []
     for e in args.envs:
-        own = [Program(e, g, args, run) for g in presets.method_groups(learners, args.programs)]
+        own = [Program(e, g, args, run) for g in presets.method_groups(learners, args.program_groups[e])]
         if "expert" in args.methods:
             host = next((p for p in own if p.fresh), None)
             if host is not None and not (args.out / e / "expert" / "metrics.json").exists():
@@ -1132,7 +1140,7 @@ def main(argv=None) -> int:
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
                "compile_workers": workers, "compile_stages": args.compile_stages, "runs": args.runs,
-               "programs_grouping": args.programs,
+               "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,
                "programs": [{"env": e, "methods": list(ms), "wall_time_s": r["wall_time_s"],

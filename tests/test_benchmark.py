@@ -9,7 +9,7 @@ import pytest
 
 from experiments import benchmark
 
-from experiments.runner import checkpoint
+from experiments.runner import checkpoint, presets
 
 ARGS = ["--envs", "pointreach", "--methods", "expert,bc,rnd_dagger", "--seeds", "2", "--preset", "tiny"]
 
@@ -253,6 +253,24 @@ def test_mismatched_and_corrupt_checkpoints_are_refused(finished, tmp_path, monk
     assert "is corrupt or unreadable" in capsys.readouterr().err
 
 
+def test_programs_take_a_grouping_for_every_env_or_one_for_some_envs_and_another_for_the_rest():
+    base = ["--envs", "racecar,maze,halfcheetah", "--out", "unused"]
+    groups = lambda spec, gpu=True: benchmark.parse_args(base + ["--programs", spec], gpu_present=gpu)
+    a = groups("per-env,racecar=split,maze=split")
+    assert a.program_groups == {"racecar": "split", "maze": "split", "halfcheetah": "per-env"}
+    assert a.programs == "racecar=split,maze=split,halfcheetah=per-env"  # what the run descriptor records
+    # the envs no entry names take the backend's default: per-env, or split on a CPU whose
+    # methods run side by side (every lane would fit N policies)
+    assert groups("maze=split").program_groups == {"racecar": "per-env", "maze": "split", "halfcheetah": "per-env"}
+    cpu_vmap = benchmark.parse_args(base + ["--programs", "halfcheetah=per-env", "--method-axis", "vmap"],
+                                    gpu_present=False)
+    assert cpu_vmap.program_groups == {"racecar": "split", "maze": "split", "halfcheetah": "per-env"}
+    assert groups("split").programs == "split" and groups("auto").programs == "per-env"
+    assert [presets.method_groups(["bc", "dagger", "ensemble_dagger"], g) for g in a.program_groups.values()] == [
+        [["bc", "dagger"], ["ensemble_dagger"]], [["bc", "dagger"], ["ensemble_dagger"]],
+        [["bc", "dagger", "ensemble_dagger"]]]
+
+
 def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     base = ["--envs", "pointreach", "--preset", "tiny", "--out", "unused"]
     assert benchmark.parse_args(base, gpu_present=True).compile_stages == "at-once"
@@ -268,7 +286,13 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
     (["--preset", "huge"], "--preset 'huge': allowed: quick, paper"),
     (["--devices", "2"], "--devices 2: allowed 1..1 (devices visible: 1)"),
-    (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env"),
+    (["--programs", "one"], "--programs 'one': allowed: auto, split, per-env, or ENV=GROUPING entries "
+                            "(comma-separated)"),
+    (["--programs", "per-env,mars=split"], "--programs 'mars=split': unknown env 'mars'; allowed: racecar, "
+                                           "maze, halfcheetah, pointreach"),
+    (["--programs", "split,per-env"], "--programs 'split,per-env': at most one grouping without an env (for "
+                                      "the envs no entry names)"),
+    (["--programs", "maze=split,maze=per-env"], "--programs 'maze=per-env': env 'maze' is named twice"),
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
     (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),

@@ -310,14 +310,42 @@ def hyperparameter_sources(env: str, method: str, preset: Optional[str] = None,
 PROGRAMS = ("split", "per-env")
 
 
+def programs_by_env(spec: str, envs, choices=PROGRAMS, default: str = "per-env") -> Dict[str, str]:
+    """The grouping of each of ``envs`` (one of ``choices``) from the benchmark's
+    ``--programs``: one for every env (``split``), or one for some envs and another for the
+    rest (``per-env,racecar=split,maze=split``: Ensemble-DAgger apart on RaceCar and Maze
+    only). An env no entry names takes the bare entry, or ``default`` without one. Raises
+    ``ValueError`` naming the entry and the allowed values."""
+    allowed = f"{', '.join(choices)}, or ENV=GROUPING entries (comma-separated)"
+    named, bare = {}, []
+    for item in spec.split(","):
+        env, eq, grouping = item.rpartition("=")
+        if grouping not in choices:
+            raise ValueError(f"{item!r}: allowed: {allowed}")
+        if not eq:
+            bare.append(grouping)
+        elif env not in ENV_SPECS:
+            raise ValueError(f"{item!r}: unknown env {env!r}; allowed: {', '.join(ENV_SPECS)}")
+        elif env in named:
+            raise ValueError(f"{item!r}: env {env!r} is named twice")
+        else:
+            named[env] = grouping
+    if len(bare) > 1:
+        raise ValueError(f"{spec!r}: at most one grouping without an env (for the envs no entry names)")
+    return {e: named.get(e, bare[0] if bare else default) for e in envs}
+
+
 def method_groups(methods, programs: str = "split"):
     """Learning methods grouped into compiled programs. ``"split"``: Ensemble-DAgger trains
     N policies, so it gets a program of its own and the single-policy methods share one with
     N = 1. ``"per-env"`` (the benchmark's default): all of an env's methods in one program
     with N policies per lane (the single-policy methods use member 0): one program compiles
-    and runs instead of two. On an accelerator the extra members are nearly free; on a CPU,
-    where SGD is throughput-bound, the benchmark maps the methods and each lane fits only
-    what its method reads (``--method-axis map``, ``SessionConfig.method_branches``)."""
+    and runs instead of two, but every lane fits N policies. On a CPU, where SGD is
+    throughput-bound, the benchmark maps the methods and each lane fits only what its method
+    reads (``--method-axis map``, ``SessionConfig.method_branches``); on an accelerator the
+    extra members cost what the fits cost once BC's SGD saturates the device (BENCHMARKS.md,
+    "The extra members on an accelerator"), so an env whose rounds are fit-bound may do
+    better split (``programs_by_env``)."""
     if programs not in PROGRAMS:
         raise ValueError(f"programs {programs!r}: allowed: {', '.join(PROGRAMS)}")
     if programs == "per-env":
