@@ -290,6 +290,8 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
                             "(comma-separated)"),
     (["--programs", "per-env,mars=split"], "--programs 'mars=split': unknown env 'mars'; allowed: racecar, "
                                            "maze, halfcheetah, pointreach"),
+    (["--envs", "racecar", "--programs", "per-env,maze=split"],
+     "--programs 'maze=split': env 'maze' is not among the run's envs (racecar)"),
     (["--programs", "split,per-env"], "--programs 'split,per-env': at most one grouping without an env (for "
                                       "the envs no entry names)"),
     (["--programs", "maze=split,maze=per-env"], "--programs 'maze=per-env': env 'maze' is named twice"),

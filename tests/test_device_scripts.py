@@ -44,3 +44,26 @@ def test_the_compilation_cache_comes_back_only_where_the_device_returns_it(tmp_p
     assert files == ["xla_cache.tgz"] and said.startswith("compilation cache returned: ")
     said, files = call(17 << 20)
     assert files == [] and re.fullmatch(r"compilation cache \d+ bytes \(over 16 MiB\), not returned", said)
+
+
+def test_command_buffers_sets_xla_flags_that_xla_can_read(tmp_path):
+    """``command_buffers.sh``'s ``run`` sets XLA_FLAGS to the base flags and the variant's,
+    with no stray space: XLA reads a value that does not start with ``--`` as a file name and
+    aborts (2026-12-24: the default variant's ``XLA_FLAGS=" "`` cost a device call its baseline)."""
+    import os
+    text = (DEVICE / "command_buffers.sh").read_text()
+    flags = re.search(r"^declare -A FLAGS=\(.*?^\)", text, re.S | re.M).group(0)
+    func = re.search(r"^run\(\) \{.*?^\}", text, re.S | re.M).group(0)
+
+    def xla_flags(base, variant):
+        prog = (f"{flags}\n{func}\nstart=$(date +%s); budget=100; base_flags='{base}'; variant={variant}\n"
+                "run probe bash -c 'printf \"[%s]\" \"$XLA_FLAGS\"'")
+        r = subprocess.run(["bash", "-c", prog], env={**os.environ, "OUT": str(tmp_path)},
+                           capture_output=True, text=True, check=True)
+        return re.match(r"\[(.*?)\]", r.stdout).group(1)
+
+    assert xla_flags("", "default") == ""
+    assert xla_flags("", "while") == "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+    assert xla_flags("--xla_dump_to=/tmp/d", "while") == \
+        "--xla_dump_to=/tmp/d --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+    assert (tmp_path / "cb-while-probe.txt").exists()

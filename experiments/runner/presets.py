@@ -326,6 +326,8 @@ def programs_by_env(spec: str, envs, choices=PROGRAMS, default: str = "per-env")
             bare.append(grouping)
         elif env not in ENV_SPECS:
             raise ValueError(f"{item!r}: unknown env {env!r}; allowed: {', '.join(ENV_SPECS)}")
+        elif env not in envs:
+            raise ValueError(f"{item!r}: env {env!r} is not among the run's envs ({', '.join(envs)})")
         elif env in named:
             raise ValueError(f"{item!r}: env {env!r} is named twice")
         else:
