@@ -8,8 +8,10 @@ from experiments.tools import profile_iteration as prof
 
 
 def test_tiny_run_prints_every_phase(capsys, tmp_path):
-    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger",
-                      "--seeds", "2", "--floors", "--collect-parts", "--trace", str(tmp_path)]) == 0
+    # the benchmark's accelerator program: the methods vmapped in one program (--programs per-env)
+    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger,ensemble_dagger",
+                      "--programs", "per-env", "--seeds", "2", "--floors", "--collect-parts",
+                      "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     # --trace: one Perfetto trace a phase; on the CPU backend their lanes are XLA:CPU's thunks
     for phase in ("iterate", "collect", "evaluate"):
@@ -18,7 +20,7 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     for phase in ("iterate (one round)", "collect", "evaluate"):
         row = re.search(rf"^\| {re.escape(phase)} \| [\d.]+ \| [\d.]+ \| \d+% \| (\d+) \| 0 \| ", out, re.M)
         assert row and int(row.group(1)) > 0, phase
-    assert "pointreach preset tiny, methods bc,rnd_dagger, 2 seeds, scan unroll 1" in out
+    assert "pointreach preset tiny, methods bc,rnd_dagger,ensemble_dagger, 2 seeds, scan unroll 1" in out
     frames = int(re.search(r"per lane \(method x seed, max\): (\d+)", out).group(1))
     # T = 40 samples on 4 envs: at least 10 frames; RND-DAgger labels only the expert's, so
     # it may need more, up to the step cap (100 x ceil(T / B))
@@ -26,8 +28,14 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     for phase in ("init (D0, first fit, evaluation)", "iterate (one round)", "collect", "evaluate",
                   "learning (iterate - collect - evaluate)"):
         assert f"| {phase} |" in out, phase
-    # each phase against its floor at the same batch: 2 methods x 2 seeds = 4 lanes of 4 envs
-    assert f"collection {frames * 4 * 4} env steps executed at batch 16" in out
+    # each phase against its floor at the same batch: 3 methods x 2 seeds = 6 lanes of 4 envs
+    assert f"collection {frames * 6 * 4} env steps executed at batch 24" in out
+    # every lane fits Ensemble-DAgger's 3 policies and the RND predictor; their methods read
+    # 2 x 1 + 2 x 1 + 2 x 3 policies and RND-DAgger's 2 predictors, against which learning is set too
+    assert "steps of 18 MLPs" in out
+    assert "fits a round: BC 18 MLPs, 10 of them read by their methods; RND 6 predictors, 2 read" in out
+    row = re.search(r"\| learning against the fits read \| ([\d.e+-]+) \| ([\d.e+-]+) \| ([\d.]+)x \|", out)
+    assert row and float(row.group(2)) > 0
     for phase in ("collect", "evaluate", "learning"):
         row = re.search(rf"\| {phase} \| ([\d.e+-]+) \| ([\d.e+-]+) \| ([\d.]+)x \|", out)
         assert row, phase
@@ -78,12 +86,15 @@ def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):
     (["--env", "mars"], "--env: 'mars' not allowed; allowed: racecar, maze, halfcheetah, pointreach"),
     (["--preset", "huge"], "--preset: 'huge' not allowed; allowed: quick, paper, tiny"),
     (["--methods", "dagger,ensemble_dagger"], "--methods: dagger,ensemble_dagger not allowed; allowed: any of "
-     "bc, dagger, lazy_dagger, hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
+     "bc, dagger, lazy_dagger, hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program), "
+     "or any of them with --programs per-env"),
     (["--methods", "expert"], "--methods: expert not allowed; allowed: any of bc, dagger, lazy_dagger, "
-     "hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program)"),
+     "hg_dagger, rnd_dagger, or ensemble_dagger alone (one compiled program), or any of them with "
+     "--programs per-env"),
     (["--seeds", "0"], "--seeds 0: allowed values are integers >= 1"),
     (["--unroll", "0"], "--unroll 0: allowed values are integers >= 1"),
     (["--method-axis", "pmap"], "--method-axis: 'pmap' not allowed; allowed: vmap, map"),
+    (["--programs", "one"], "--programs: 'one' not allowed; allowed: split, per-env"),
     (["--method-axis", "map", "--floors"],
      "--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)"),
 ])

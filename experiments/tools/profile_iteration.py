@@ -25,7 +25,10 @@ Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``
   have no floor of their own and stay in the session's side.
 The ratio phase / floor says how far each half is from what its raw work costs. The floors
 are those of the vmapped program (every lane stepping and fitting every member), so
-``--floors`` goes with ``--method-axis vmap`` only.
+``--floors`` goes with ``--method-axis vmap`` only. With ``--programs per-env`` (any methods
+in one program, as the benchmark runs them on an accelerator) every lane fits Ensemble-DAgger's
+N policies and, with RND-DAgger in the program, an RND predictor; the fits their methods read
+are counted, and learning is also set against a bare loop of those alone.
 
 Learning is then broken down, each part compiled and timed alone on the collected state
 (every lane, vmapped): ``Session.learn`` (statistics, BC, RND, thresholds), and the BC and
@@ -72,6 +75,10 @@ def parse_args(argv):
     ap.add_argument("--unroll", type=int, default=1,
                     help="SessionConfig.scan_unroll: the collection's chunk scan and the evaluation's "
                          "unrolled this many steps (default 1)")
+    ap.add_argument("--programs", default="split",
+                    help="with --method-axis vmap: split (default: the single-policy methods, or "
+                         "Ensemble-DAgger alone) or per-env (any methods in one program, every lane "
+                         "fitting Ensemble-DAgger's N policies: the benchmark's accelerator default)")
     ap.add_argument("--method-axis", default="vmap",
                     help="the program's methods side by side (vmap, default) or one after another "
                          "(map, the benchmark's CPU default)")
@@ -81,13 +88,15 @@ def parse_args(argv):
         raise ValueError("--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)")
     cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
     cli.check_choice("--preset", args.preset, presets.PRESETS)
+    cli.check_choice("--programs", args.programs, presets.PROGRAMS)
     args.methods = args.methods.split(",")
     # mapped, Ensemble-DAgger joins the others' program, as in the benchmark's per-env program
-    groups = presets.method_groups(args.methods, "per-env" if args.method_axis == "map" else "split")
+    groups = presets.method_groups(args.methods, "per-env" if args.method_axis == "map" else args.programs)
     bad = [m for m in args.methods if m not in presets.METHODS or m == "expert"]
     if bad or len(groups) != 1:
         raise ValueError(f"--methods: {', '.join(bad) or ','.join(args.methods)} not allowed; allowed: "
-                         f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program)")
+                         f"any of {', '.join(SINGLE)}, or ensemble_dagger alone (one compiled program), "
+                         "or any of them with --programs per-env")
     cli.check_positive("--seeds", args.seeds)
     cli.check_positive("--unroll", args.unroll)
     cli.check_seed(args.seed)
@@ -213,6 +222,19 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
         width = rnd.input_width(rnd.input_spec(cfg), obs_dim, cfg.history_length + 1)
         rnd_floor = bare_fit(predictor, width, cfg.rnd_out, lanes, float(np.max(np.asarray(hp.rnd_lr))),
                              cfg.rnd_updates, cfg.rnd_batch_size)
+    # what the lanes' methods read of those fits: vmapped, every lane fits every member and
+    # (where the program trains it) the RND predictor; Ensemble-DAgger reads N members, the
+    # others member 0, RND-DAgger alone the predictor (BENCHMARKS.md, "The extra members")
+    read = sum(args.seeds * (cfg.n_members if m == "ensemble_dagger" else 1) for m in args.methods)
+    rnd_fitted = lanes if rnd_floor else 0
+    rnd_read = args.seeds * args.methods.count("rnd_dagger") if rnd_floor else 0
+    read_floor = None
+    if read < lanes * cfg.n_members or rnd_read < rnd_fitted:
+        read_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, read, lr, cfg.bc_updates,
+                              cfg.bc_batch_size)
+        if rnd_read:
+            read_floor += bare_fit(predictor, width, cfg.rnd_out, rnd_read, float(np.max(np.asarray(hp.rnd_lr))),
+                                   cfg.rnd_updates, cfg.rnd_batch_size)
     collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
     print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
           f"batch {lanes * n_envs}, {labelled} of them "
@@ -221,10 +243,15 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
           f"{lanes * e * cfg.eval_steps} at batch {lanes * e}; BC {cfg.bc_updates} steps of "
           f"{lanes * cfg.n_members} MLPs {tuple(cfg.policy_hidden)} at batch {cfg.bc_batch_size}"
           + (f"; RND {cfg.rnd_updates} steps at batch {cfg.rnd_batch_size}" if rnd_floor else "") + ")")
+    print(f"fits a round: BC {lanes * cfg.n_members} MLPs, {read} of them read by their methods; "
+          f"RND {rnd_fitted} predictors, {rnd_read} read")
     print("| phase | session (s) | floor (s) | session / floor |")
     print("|---|---:|---:|---:|")
-    for name, got, floor in (("collect", collect_s, collect_floor), ("evaluate", eval_s, eval_floor),
-                             ("learning", learn_s, bc_floor + rnd_floor)):
+    phases = [("collect", collect_s, collect_floor), ("evaluate", eval_s, eval_floor),
+              ("learning", learn_s, bc_floor + rnd_floor)]
+    if read_floor is not None:
+        phases.append(("learning against the fits read", learn_s, read_floor))
+    for name, got, floor in phases:
         print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
     print(f"collection: {executed / collect_s:,.0f} env steps/s executed against the bare step's "
           f"{executed / collect_floor:,.0f}; learning floor = BC {bc_floor:.2f} s + RND {rnd_floor:.2f} s")
