@@ -214,27 +214,28 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
     obs_dim = state.stats.mean.shape[-1]
     lr = float(np.max(np.asarray(hp.bc_lr)))
     policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
-    bc_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, lanes * cfg.n_members, lr,
-                        cfg.bc_updates, cfg.bc_batch_size)
+    bc_fit = lambda n: bare_fit(policy, obs_dim, cfg.action_space.out_size, n, lr, cfg.bc_updates,
+                                cfg.bc_batch_size)
+    bc_floor = bc_fit(lanes * cfg.n_members)
     rnd_floor = 0.0
-    if gates.computes_rnd(cfg):
+    trains_rnd = gates.computes_rnd(cfg)
+    if trains_rnd:
         _, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
         width = rnd.input_width(rnd.input_spec(cfg), obs_dim, cfg.history_length + 1)
-        rnd_floor = bare_fit(predictor, width, cfg.rnd_out, lanes, float(np.max(np.asarray(hp.rnd_lr))),
-                             cfg.rnd_updates, cfg.rnd_batch_size)
+        rnd_fit = lambda n: bare_fit(predictor, width, cfg.rnd_out, n, float(np.max(np.asarray(hp.rnd_lr))),
+                                     cfg.rnd_updates, cfg.rnd_batch_size)
+        rnd_floor = rnd_fit(lanes)
     # what the lanes' methods read of those fits: vmapped, every lane fits every member and
-    # (where the program trains it) the RND predictor; Ensemble-DAgger reads N members, the
-    # others member 0, RND-DAgger alone the predictor (BENCHMARKS.md, "The extra members")
-    read = sum(args.seeds * (cfg.n_members if m == "ensemble_dagger" else 1) for m in args.methods)
-    rnd_fitted = lanes if rnd_floor else 0
-    rnd_read = args.seeds * args.methods.count("rnd_dagger") if rnd_floor else 0
+    # (where the program trains it) the RND predictor; a method reading the ensemble's doubt
+    # reads N members, the others member 0, and only those whose gate uses RND read the
+    # predictor (gates.METHOD_PROPERTIES; BENCHMARKS.md, "The extra members on an accelerator")
+    props = [gates.METHOD_PROPERTIES[m] for m in args.methods]
+    read = args.seeds * sum(cfg.n_members if p.uses_ensemble_doubt else 1 for p in props)
+    rnd_fitted = lanes if trains_rnd else 0
+    rnd_read = args.seeds * sum(p.uses_rnd for p in props) if trains_rnd else 0
     read_floor = None
     if read < lanes * cfg.n_members or rnd_read < rnd_fitted:
-        read_floor = bare_fit(policy, obs_dim, cfg.action_space.out_size, read, lr, cfg.bc_updates,
-                              cfg.bc_batch_size)
-        if rnd_read:
-            read_floor += bare_fit(predictor, width, cfg.rnd_out, rnd_read, float(np.max(np.asarray(hp.rnd_lr))),
-                                   cfg.rnd_updates, cfg.rnd_batch_size)
+        read_floor = bc_fit(read) + (rnd_fit(rnd_read) if rnd_read else 0.0)
     collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
     print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
           f"batch {lanes * n_envs}, {labelled} of them "
