@@ -841,7 +841,7 @@ class Program:
         return {m: out[m] for m in self.methods}
 
 
-def over_methods(session, method_axis: str, shared: bool = False):
+def over_methods(session, method_axis: str, shared: bool = False, methods=None, fits: str = "every"):
     """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
     either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
     of the round has its T labels) or mapped one method after another (``map``: each
@@ -854,7 +854,11 @@ def over_methods(session, method_axis: str, shared: bool = False):
 
     ``shared`` (the lanes fit their first policy alike: ``session.shares_first_fit``):
     ``init`` computes each seed's D0 and first fit once for all its lanes
-    (``Session.init_lanes``), the same sessions at a fraction of the first fit's cost."""
+    (``Session.init_lanes``), the same sessions at a fraction of the first fit's cost.
+
+    ``fits`` (``vmap`` only): ``read`` batches each of a round's fits over the lanes whose
+    methods read it (``Session.iterate_rows``, ``methods`` naming the rows), the sessions
+    ``map`` computes; ``every`` fits every policy member and the RND predictor in every lane."""
     import jax
     import jax.numpy as jnp
     over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
@@ -865,6 +869,13 @@ def over_methods(session, method_axis: str, shared: bool = False):
         return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), shared_init(hp, keys))
     init_shared.__name__ = "init"
     if method_axis == "vmap":
+        if fits not in FITS:
+            raise ValueError(f"fits {fits!r}: allowed: {', '.join(FITS)}")
+        if fits == "read":
+            def iterate_read(hp, state):  # hp [methods], state [methods, seeds]
+                return jax.vmap(lambda s: session.iterate_rows(hp, s, methods), in_axes=1, out_axes=1)(state)
+            iterate_read.__name__ = "iterate"
+            return (init_shared if shared else jax.vmap(init, in_axes=(0, None))), iterate_read
         return (init_shared if shared else jax.vmap(init, in_axes=(0, None))), jax.vmap(iterate, in_axes=(0, 0))
 
     def init_lanes(hp, keys):

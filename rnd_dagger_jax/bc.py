@@ -66,7 +66,7 @@ def hindsight_goals(key, buf: buffer_lib.Buffer, idx: jax.Array, order, position
 def train(
     net, space, state: TrainState, buf: buffer_lib.Buffer, stats: normalize.ObsStats,
     key: jax.Array, n_updates: int, batch_size: int, relabel=None,
-    rows: buffer_lib.Rows | None = None, key_members: int | None = None,
+    rows: buffer_lib.Rows | None = None, key_members: int | None = None, first_member: int = 0,
 ) -> tuple[TrainState, jax.Array]:
     """``n_updates`` steps of every member on minibatches of the valid rows (of ``rows``,
     ``buffer.training_rows``, when given: the held-out slice stays out of the fit).
@@ -75,26 +75,28 @@ def train(
     (slices as ``(start, stop)`` pairs). Returns the new state and the members' loss ``[N]``
     averaged over the last 10% of steps.
 
-    ``key_members``: the minibatch keys are drawn for that many members and the first N used,
-    so the first members of a larger ensemble train exactly as they would in it (their
-    hindsight relabelling too: each member draws its own).
+    ``key_members``: the minibatch keys are drawn for that many members and N of them used,
+    from ``first_member`` on (static), so members ``first_member .. first_member + N - 1`` of
+    a larger ensemble train exactly as they would in it (their hindsight relabelling too: each
+    member draws its own).
     """
     n = jax.tree.leaves(state.params)[0].shape[0]
-    n_keys = max(n, key_members or n)
+    n_keys = max(first_member + n, key_members or 0)
+    if first_member < 0:
+        raise ValueError(f"first_member {first_member}: allowed: 0 or more")
+    mine = lambda k: jax.random.split(k, n_keys)[first_member:first_member + n]
     if relabel is not None:
         order, position, end = buffer_lib.episode_order(buf)
 
     def update(carry, k):
         params, opt_state = carry
         k_idx, k_rel = jax.random.split(k)
-        idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size, rows))(
-            jax.random.split(k_idx, n_keys)[:n]
-        )  # [N, batch]
+        idx = jax.vmap(lambda kk: buffer_lib.sample_indices(kk, buf, batch_size, rows))(mine(k_idx))  # [N, batch]
         if relabel is None:
             obs = buf.obs[idx]
         else:
             obs = jax.vmap(lambda kk, i: hindsight_goals(kk, buf, i, order, position, end, *relabel))(
-                jax.random.split(k_rel, n_keys)[:n], idx)
+                mine(k_rel), idx)
         obs_n = normalize.normalize(stats, obs)
         params, opt_state, loss = jax.vmap(
             lambda p, o, x, a: train_step(net, space, p, o, x, a)

@@ -120,7 +120,7 @@ class FitParts(NamedTuple):
 
     stats: normalize.ObsStats
     start: bc.TrainState  # the policy members the BC fit starts from
-    fit_bc: Callable  # (members) -> (fitted members, loss [N])
+    fit_bc: Callable  # (members, first=0) -> (fitted members, loss [N]): members first.. of the N
     fit_rnd: Callable  # () -> (RNDState, loss)
 
 
@@ -137,6 +137,7 @@ class Session(NamedTuple):
     new_learner: Callable  # (hp, k_policy, k_rnd) -> LearnerParts before any data
     init_lanes: Callable  # (hps [M], key, over) -> init of M lanes of one seed, D0 and first fit shared
     fit_parts: Callable  # (hp, state, key, first=False) -> FitParts: learn's fits, unrun (profiling)
+    iterate_rows: Callable  # (hps [M], state [M], methods) -> iterate of M lanes, each fit over its readers
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -272,8 +273,9 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         if cfg.goal_slice is not None:
             relabel = (cfg.goal_slice, cfg.achieved_slice, hp.hindsight_prob)
         rows = fit_rows(s.buffer)
-        fit_bc = lambda p: bc.train(policy_net, space, p, s.buffer, stats, k_bc, bc_updates,
-                                    cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members)
+        fit_bc = lambda p, first=0: bc.train(policy_net, space, p, s.buffer, stats, k_bc, bc_updates,
+                                             cfg.bc_batch_size, relabel, rows, key_members=cfg.n_members,
+                                             first_member=first)
         fit_rnd = lambda: rnd.train(rnd_target, rnd_predictor, s.rnd, s.buffer,
                                     stats, k_rnd, rnd_updates, cfg.rnd_batch_size, rnd_spec, rows)
         return FitParts(stats, policy, fit_bc, fit_rnd)
@@ -405,11 +407,14 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         lane = lambda hp: evaluated_first(hp, fitted(hp, s, kept(hp, s, fit_out)), d0_round, k_eval)
         return jax.vmap(lane)(hps) if over == "vmap" else jax.lax.map(lane, hps)
 
-    def iterate(hp: HyperParams, s: SessionState):
+    def begin_round(hp: HyperParams, s: SessionState):
+        """``iterate`` up to its fit: the round's T labels aggregated into D (collected now,
+        or by the last evaluation with ``in_collection``). Returns ``(state, RoundStats, the
+        carry the round ran from (None for a method that never collects), (learn key,
+        evaluation key, next round's key))``."""
         k_learn, k_eval, k_next, key = jax.random.split(s.key, 4)
         s = s.replace(key=key)
-        r = RoundStats.zeros()
-        bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
+        r, carry = RoundStats.zeros(), None
         collects = gates.prop(method, "collects", hp)
         if method == ANY or collects:
             if in_collection:  # the round was collected by the last evaluation (``evaluated``)
@@ -422,19 +427,84 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                     method, hp, learner_of(s), beta, s.carry, s.buffer, s.counters, quota, cfg.step_cap,
                     max_quota=cfg.samples_per_iteration)
                 s = s.replace(buffer=buf, counters=counters)
+        return s, r, carry, (k_learn, k_eval, k_next)
+
+    def end_round(hp: HyperParams, s: SessionState, r, carry, keys, bc_loss, rnd_loss):
+        """``iterate`` after its fit: the next round's fresh resets, the evaluation."""
+        if carry is not None:  # the next round starts from fresh resets; episode ids keep growing
+            s = s.replace(carry=ro.init_carry(keys[2], first_episode=jnp.max(carry.episode) + 1))
+        s = s.replace(iteration=s.iteration + 1)
+        return evaluated(hp, s, keys[1], lambda s, perf: iteration_metrics(s, perf, r, bc_loss, rnd_loss))
+
+    def iterate(hp: HyperParams, s: SessionState):
+        s, r, carry, keys = begin_round(hp, s)
+        bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
+        if carry is not None:
+            collects = gates.prop(method, "collects", hp)
             # under ANY, BC's lanes keep the policy of iteration 0, as BC does (with
             # method_branches they skip the refit: bc and rnd loss 0, as a BC session's)
             if cfg.method_branches:
                 zero = jnp.zeros((), jnp.float32)
-                s, bc_loss, rnd_loss = jax.lax.cond(collects, lambda s: learn(hp, s, k_learn),
+                s, bc_loss, rnd_loss = jax.lax.cond(collects, lambda s: learn(hp, s, keys[0]),
                                                     lambda s: (s, zero, zero), s)
             else:
-                learned, bc_loss, rnd_loss = learn(hp, s, k_learn)
+                learned, bc_loss, rnd_loss = learn(hp, s, keys[0])
                 s = select_tree(collects, learned, s)
-            # the next round starts from fresh resets; episode ids keep growing
-            s = s.replace(carry=ro.init_carry(k_next, first_episode=jnp.max(carry.episode) + 1))
-        s = s.replace(iteration=s.iteration + 1)
-        return evaluated(hp, s, k_eval, lambda s, perf: iteration_metrics(s, perf, r, bc_loss, rnd_loss))
+        return end_round(hp, s, r, carry, keys, bc_loss, rnd_loss)
+
+    def iterate_rows(hps: HyperParams, s: SessionState, methods):
+        """``iterate`` of one seed's lanes of ``methods`` (static names, row i of
+        ``methods[i]``; ``hps`` and ``s`` with a leading ``[M]`` axis; a ``method="any"``
+        session), vmapped, each fit batched over the rows that read it (``reads``): the
+        policy's first member over the rows that collect, its other members over
+        Ensemble-DAgger's rows, the RND predictor over RND-DAgger's. The same sessions as
+        ``iterate`` with ``method_branches`` mapped over the rows (to float32 rounding: the
+        fits' batches differ), where a vmapped ``iterate`` fits every member and the
+        predictor in every lane."""
+        if method != ANY:
+            raise ValueError(f"iterate_rows: the session's method is {method!r}; allowed: {ANY!r}")
+        unknown = [m for m in methods if m not in gates.METHOD_PROPERTIES]
+        if unknown or len(methods) != jax.tree.leaves(hps)[0].shape[0]:
+            raise ValueError(f"iterate_rows: methods {list(methods)} must name each of the "
+                             f"{jax.tree.leaves(hps)[0].shape[0]} rows; allowed: {', '.join(METHODS)}")
+        s, r, carry, keys = jax.vmap(begin_round)(hps, s)
+        prop = lambda m, name: getattr(gates.METHOD_PROPERTIES[m], name)
+        refit = [i for i, m in enumerate(methods) if prop(m, "collects")]
+        members = [i for i in refit if prop(methods[i], "uses_ensemble_doubt")] if cfg.n_members > 1 else []
+        predictor = [i for i in refit if prop(methods[i], "uses_rnd")] if trains_rnd else []
+        rows = lambda tree, idx: jax.tree.map(lambda x: x[np.asarray(idx)], tree)
+
+        def fit_members(first, stop):
+            def one(hp, s, key):
+                parts = fit_parts(hp, s, key)
+                return parts.fit_bc(jax.tree.map(lambda x: x[first:stop], parts.start), first)
+            return jax.vmap(one)
+        parts = jax.vmap(lambda hp, s, key: fit_parts(hp, s, key)[:2])(hps, s, keys[0])
+        stats, policy = parts
+        bc_loss = jnp.zeros((len(methods), cfg.n_members), jnp.float32)
+        rnd_state, rnd_loss = s.rnd, jnp.zeros((len(methods),), jnp.float32)
+        at = lambda idx, lo=None, hi=None: (np.asarray(idx), slice(lo, hi))
+        if refit:
+            p0, loss0 = fit_members(0, 1)(*rows((hps, s, keys[0]), refit))
+            policy = jax.tree.map(lambda full, x: full.at[at(refit, 0, 1)].set(x), policy, p0)
+            bc_loss = bc_loss.at[np.asarray(refit)].set(jnp.broadcast_to(loss0, (len(refit), cfg.n_members)))
+        if members:
+            pm, loss_m = fit_members(1, cfg.n_members)(*rows((hps, s, keys[0]), members))
+            policy = jax.tree.map(lambda full, x: full.at[at(members, 1)].set(x), policy, pm)
+            bc_loss = bc_loss.at[at(members, 1)].set(loss_m)
+        if predictor:
+            fitted_rnd, loss_r = jax.vmap(lambda hp, s, key: fit_parts(hp, s, key).fit_rnd())(
+                *rows((hps, s, keys[0]), predictor))
+            rnd_state = jax.tree.map(lambda full, x: full.at[np.asarray(predictor)].set(x), rnd_state, fitted_rnd)
+            rnd_loss = rnd_loss.at[np.asarray(predictor)].set(loss_r)
+        learned, bc_mean, rnd_loss = jax.vmap(lambda hp, s, *out: fitted(hp, s, out))(
+            hps, s, stats, policy, bc_loss, rnd_state, rnd_loss, policy)
+        # rows that never collect (BC) keep their state, as ``iterate`` keeps it
+        keep = np.asarray([i in refit for i in range(len(methods))])
+        s = jax.tree.map(lambda a, b: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), learned, s)
+        zero = jnp.zeros_like(rnd_loss)
+        return jax.vmap(end_round)(hps, s, r, carry, keys, jnp.where(keep, bc_mean, zero),
+                                   jnp.where(keep, rnd_loss, zero))
 
     def run(hp: HyperParams, key: jax.Array):
         s, m0 = init(hp, key)
@@ -479,7 +549,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
     return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner,
-                   init_lanes, fit_parts)
+                   init_lanes, fit_parts, iterate_rows)
 
 
 SHARED_FIT_FIELDS = ("bc_lr", "rnd_lr", "hindsight_prob")

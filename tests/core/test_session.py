@@ -383,3 +383,50 @@ def test_init_lanes_shares_d0_and_the_first_fit_and_equals_init_per_lane(branche
     same = lambda x, i, j: np.array_equal(x[i], x[j])
     assert same(member1, 0, 3) and same(predictor, 0, 3)
     assert (same(member1, 0, 2), same(predictor, 0, 1)) == ((False, False) if branches else (True, True))
+
+
+def test_iterate_rows_fits_what_each_method_reads_and_equals_the_mapped_branches():
+    """``Session.iterate_rows`` (the methods vmapped, each fit batched over the rows that read
+    it) gives the sessions of ``iterate`` with ``method_branches`` mapped over the rows, on
+    every field (the fitted parameters and losses to float32 rounding: the fits' batches
+    differ), with hindsight relabelling on and BC as a lane: BC keeps its state, only
+    Ensemble-DAgger fits members past 0, only RND-DAgger its predictor."""
+    methods = ("bc", "dagger", "ensemble_dagger", "rnd_dagger", "lazy_dagger")
+    hps = jax.tree.map(lambda *x: jnp.stack(x), *[HyperParams.create(method=m, min_expert_time=2,
+                                                                   hindsight_prob=0.5) for m in methods])
+    # the policy carried over rounds, so a member left unfitted keeps its parameters
+    kw = dict(goal_slice=(0, 2), achieved_slice=(2, 4), bc_updates=40, rnd_updates=40, bc_from_scratch=False)
+    mapped = make_session(ENV, EXPERT, config("any", method_branches=True, **kw), hps)
+    rows = make_session(ENV, EXPERT, config("any", method_branches=False, **kw), hps)
+    keys = seed_keys(0, 2)
+    s0, _ = jax.jit(jax.vmap(jax.vmap(mapped.init, in_axes=(None, 0)), in_axes=(0, None)))(hps, keys)
+    over_seeds = jax.vmap(mapped.iterate, in_axes=(None, 0))
+    step_map = jax.jit(lambda h, s: jax.lax.map(lambda a: over_seeds(*a), (h, s)))
+    step_rows = jax.jit(lambda h, s: jax.vmap(lambda s: rows.iterate_rows(h, s, methods), in_axes=1, out_axes=1)(s))
+    (s_a, m_a), (s_b, m_b) = step_map(hps, s0), step_rows(hps, s0)
+    exact = (m_a.dataset_size, m_a.env_steps, m_a.episodes, m_a.iteration, s_a.buffer.count, s_a.counters)
+    for a, b in zip(jax.tree.leaves(exact), jax.tree.leaves(
+            (m_b.dataset_size, m_b.env_steps, m_b.episodes, m_b.iteration, s_b.buffer.count, s_b.counters))):
+        np.testing.assert_array_equal(b, a)
+    for a, b in zip(jax.tree.leaves((s_a.policy, s_a.rnd, s_a.stats, m_a.bc_loss, m_a.rnd_loss, m_a.task_performance)),
+                    jax.tree.leaves((s_b.policy, s_b.rnd, s_b.stats, m_b.bc_loss, m_b.rnd_loss, m_b.task_performance))):
+        np.testing.assert_allclose(b, a, rtol=2e-4, atol=2e-6)
+    # the thresholds each method reads (the others are of measures the method never reads,
+    # which the mapped branches set to 0 and the vmapped rows compute, as a vmapped iterate does)
+    for row, names in ((2, ("chi", "tau")), (3, ("lam",)), (4, ("beta_h", "beta_r"))):
+        for name in names:
+            np.testing.assert_allclose(getattr(m_b.thresholds, name)[row], getattr(m_a.thresholds, name)[row],
+                                       rtol=2e-4, err_msg=name)
+            assert (np.asarray(getattr(m_a.thresholds, name)[row]) > 0).all(), name
+    # what each row refitted: BC nothing (losses 0), members past 0 only Ensemble-DAgger's,
+    # the predictor only RND-DAgger's
+    kernel = lambda s: np.asarray(s.policy.params["params"]["Dense_0"]["kernel"])  # [M, seeds, N, ...]
+    moved = ~np.isclose(kernel(s_b), kernel(s0)).all(axis=(-2, -1))  # [M, seeds, N]
+    assert moved.all(axis=1).tolist() == [[False] * 3, [True, False, False], [True] * 3,
+                                          [True, False, False], [True, False, False]]
+    pred = lambda s: np.asarray(s.rnd.predictor.params["params"]["Dense_0"]["kernel"])
+    assert (~np.isclose(pred(s_b), pred(s0)).all(axis=(-2, -1))).all(axis=1).tolist() == [
+        False, False, False, True, False]
+    assert (np.asarray(m_b.bc_loss)[0] == 0).all() and (np.asarray(m_b.rnd_loss)[[0, 1, 2, 4]] == 0).all()
+    with pytest.raises(ValueError, match=r"iterate_rows: methods \['bc'\] must name each of the 5 rows"):
+        rows.iterate_rows(hps, jax.tree.map(lambda x: x[:, 0], s0), ("bc",))
