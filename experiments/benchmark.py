@@ -5,7 +5,7 @@
         [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
-        [--method-axis auto|map|vmap] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
+        [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
         [--wave-width auto|N] [--evaluation apart|in-collection] [--runs in-turn|at-once]
 
@@ -31,6 +31,11 @@ are not taken by the other stages' compiles).
 ``presets.programs_by_env``); ``--method-axis`` runs a program's methods side by side
 (``vmap``, the accelerator default) or one after another, each lane computing only what its
 method reads (``map``, the CPU default: ``over_methods``, ``SessionConfig.method_branches``).
+With ``vmap``, ``--fits read`` (the default) batches each of a round's fits over the lanes
+whose methods read it (``Session.iterate_rows``: the policy's first member over the methods
+that collect, its other members over Ensemble-DAgger's lanes, the RND predictor over
+RND-DAgger's), the sessions ``map`` computes; ``--fits every`` fits every member and the
+predictor in every lane (a single-policy method's ``bc_loss`` then averages its N members).
 ``--first-fit`` computes each seed's D0 and first fit once for all the lanes of a program
 (``shared``; ``auto``, the default, does where the lanes fit alike: ``Session.init_lanes``)
 or once per lane (``per-lane``); both give the same sessions (to float32 rounding).
@@ -113,6 +118,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--method-axis", default="auto",
                    help="an env's methods in one program: map (one after another; CPU default) "
                         "or vmap (side by side; accelerator default)")
+    p.add_argument("--fits", default="read",
+                   help="with --method-axis vmap, a round's fits: read (each batched over the lanes "
+                        "whose methods read it: Session.iterate_rows; default) or every (every lane "
+                        "fits every policy member and the RND predictor)")
     p.add_argument("--first-fit", default="auto",
                    help="each seed's D0 and first fit: shared by a program's lanes (shared; "
                         "auto: where their bc_lr, rnd_lr and hindsight_prob agree) or per-lane")
@@ -180,6 +189,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--programs {e}") from None
     if args.method_axis not in ("auto",) + METHOD_AXES:
         raise BadInput(f"--method-axis {args.method_axis!r}: allowed: auto, {', '.join(METHOD_AXES)}")
+    if args.fits not in FITS:
+        raise BadInput(f"--fits {args.fits!r}: allowed: {', '.join(FITS)}")
     if args.first_fit not in FIRST_FITS:
         raise BadInput(f"--first-fit {args.first_fit!r}: allowed: {', '.join(FIRST_FITS)}")
     if args.bc_session not in BC_SESSIONS:
@@ -205,6 +216,9 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         auto = "split" if args.method_axis == "vmap" and not gpu_present else "per-env"
         groups = {e: auto if g == "auto" else g for e, g in groups.items()}
     args.program_groups = groups  # env -> split | per-env
+    if args.fits == "every" and args.method_axis == "map":
+        raise BadInput("--fits every goes with --method-axis vmap (mapped lanes fit only what their "
+                       "methods read); allowed with --method-axis map: read")
     # as the run descriptor records it: one grouping, or each env's where they differ
     args.programs = (next(iter(groups.values())) if len(set(groups.values())) == 1
                      else ",".join(f"{e}={g}" for e, g in groups.items()))
@@ -306,6 +320,9 @@ def run_descriptor(args) -> dict:
             "programs": args.programs, "method_axis": args.method_axis, "first_fit": args.first_fit,
             "compiler_options": args.compiler_options, "defaults": args.defaults, "grid_choices": args.applied,
             "wave_width": args.wave_width, "bc_session": args.bc_session,
+            # vmapped lanes' fits (mapped lanes fit what they read): a run recorded before the
+            # flag fitted every member in every lane, and resumes with --fits every
+            **({"fits": args.fits} if args.method_axis == "vmap" and args.fits != "every" else {}),
             # only when not the default: a run recorded before the flag existed still resumes
             **({"evaluation": args.evaluation} if args.evaluation != "apart" else {})}
 
@@ -381,6 +398,7 @@ COMPILER_OPTIONS = {
 DETERMINISTIC_OPTIONS = {"gpu": {"xla_gpu_deterministic_ops": True}}
 COMPILER_CHOICES = ("default", "deterministic", "none")
 METHOD_AXES = ("map", "vmap")
+FITS = ("read", "every")
 FIRST_FITS = ("auto", "shared", "per-lane")
 BC_SESSIONS = ("auto", "derived", "lane")
 COMPILE_STAGES = ("auto", "at-once", "in-turn")
@@ -635,7 +653,8 @@ class Program:
         t0 = time.perf_counter()
         self.compile_parts_s = {}
         try:
-            batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit)
+            batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit,
+                                                      self.lanes, self.args.fits)
             if self.expert_row:
                 batched_init = with_expert_row(batched_init, self.session, self.cfg.n_iterations)
             init, step = self.seeds.compile(batched_init, batched_step)
@@ -724,6 +743,7 @@ class Program:
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
                 "compile_wait_s": compile_wait_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
+                **({"fits": self.args.fits} if self.args.method_axis == "vmap" else {}),
                 "first_fit": "shared by the lanes" if self.shared_fit else "per lane",
                 "bc_session": self.args.bc_session,
                 "compiler_options": compiler_options(self.args.compiler_options),

@@ -297,6 +297,9 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--programs", "maze=split,maze=per-env"], "--programs 'maze=per-env': env 'maze' is named twice"),
     (["--compiler-options", "fast"], "--compiler-options 'fast': allowed: default, deterministic, none"),
     (["--method-axis", "pmap"], "--method-axis 'pmap': allowed: auto, map, vmap"),
+    (["--fits", "some"], "--fits 'some': allowed: read, every"),
+    (["--method-axis", "map", "--fits", "every"], "--fits every goes with --method-axis vmap (mapped lanes fit "
+                                                  "only what their methods read); allowed with --method-axis map: read"),
     (["--first-fit", "once"], "--first-fit 'once': allowed: auto, shared, per-lane"),
     (["--bc-session", "row"], "--bc-session 'row': allowed: auto, derived, lane"),
     (["--compile-stages", "both"], "--compile-stages 'both': allowed: auto, at-once, in-turn"),
@@ -369,7 +372,7 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert bc["iterations"][0]["task_performance"] == rnd["iterations"][0]["task_performance"]
     # methods one after another (the CPU default, ``--method-axis map``, where each lane fits
     # only what its method reads: SessionConfig.method_branches) or side by side in one
-    # vmap (every lane fits N policies and the RND predictor): the same sessions, counts
+    # vmap (each fit over the lanes that read it, --fits read: Session.iterate_rows): the same sessions, counts
     # exactly, the thresholds each method reads to float32 rounding; and BC's session, a
     # lane there (skipping the refits), is derived here (``--bc-session auto``): the same;
     # its four stages (init, bc_row, iterate, trace) compiled at once, as on an accelerator
@@ -379,6 +382,8 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert json.loads((vmapped / "summary.json").read_text())["compile_stages"] == "at-once"
     mapped_cfg, vmapped_cfg = rnd["config"], load(vmapped, "rnd_dagger")["config"]
     assert rnd["method_axis"] == "map" and load(vmapped, "rnd_dagger")["method_axis"] == "vmap"
+    assert "fits" not in rnd and load(vmapped, "rnd_dagger")["fits"] == "read"
+    assert json.loads((vmapped / "run.json").read_text())["fits"] == "read"
     assert mapped_cfg["method_branches"] is True and vmapped_cfg["method_branches"] is False
     # each seed's D0 and first fit computed once for the program's lanes (Session.init_lanes)
     assert rnd["first_fit"] == load(vmapped, "rnd_dagger")["first_fit"] == "shared by the lanes"
@@ -390,7 +395,7 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
             for k in keys:
                 np.testing.assert_allclose(b["thresholds"][k], a["thresholds"][k], rtol=1e-5)
     # a lane that does not read the ensemble's doubt runs member 0 alone: doubt 0 (to
-    # rounding), where the vmapped lanes' N trained members disagree
+    # rounding), where the vmapped lanes' N members (past 0 fresh each round) disagree
     chi = lambda out: np.array([it["thresholds"]["chi"] for it in load(out, "rnd_dagger")["iterations"]])
     assert (chi(per_env) < 1e-12).all() and (chi(vmapped) > 1e-4).all()
     parts = load(vmapped, "rnd_dagger")["compile_parts_s"]

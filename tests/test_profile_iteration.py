@@ -9,8 +9,9 @@ from experiments.tools import profile_iteration as prof
 
 def test_tiny_run_prints_every_phase(capsys, tmp_path):
     # the benchmark's accelerator program: the methods vmapped in one program (--programs per-env)
+    # with every lane fitting every member (--fits every), as the benchmark's program did
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger,ensemble_dagger",
-                      "--programs", "per-env", "--seeds", "2", "--floors", "--collect-parts",
+                      "--programs", "per-env", "--fits", "every", "--seeds", "2", "--floors", "--collect-parts",
                       "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     # --trace: one Perfetto trace a phase; on the CPU backend their lanes are XLA:CPU's thunks
@@ -31,9 +32,10 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     # each phase against its floor at the same batch: 3 methods x 2 seeds = 6 lanes of 4 envs
     assert f"collection {frames * 6 * 4} env steps executed at batch 24" in out
     # every lane fits Ensemble-DAgger's 3 policies and the RND predictor; their methods read
-    # 2 x 1 + 2 x 1 + 2 x 3 policies and RND-DAgger's 2 predictors, against which learning is set too
-    assert "steps of 18 MLPs" in out
-    assert "fits a round: BC 18 MLPs, 10 of them read by their methods; RND 6 predictors, 2 read" in out
+    # 2 x 1 + 2 x 3 policies (BC never refits) and RND-DAgger's 2 predictors, against which
+    # learning is set too
+    assert "steps of 18 MLPs" in out and "vmapped, fits: every" in out
+    assert "fits a round: BC 18 MLPs, 8 of them read by their methods; RND 6 predictors, 2 read" in out
     row = re.search(r"\| learning against the fits read \| ([\d.e+-]+) \| ([\d.e+-]+) \| ([\d.]+)x \|", out)
     assert row and float(row.group(2)) > 0
     for phase in ("collect", "evaluate", "learning"):
@@ -101,3 +103,13 @@ def test_mapped_methods_profile_as_the_cpu_benchmark_runs_them(capsys):
 def test_bad_input_exits_2_with_a_message(argv, message, capsys):
     assert prof.main(argv) == 2
     assert capsys.readouterr().err.strip() == f"error: {message}"
+
+
+def test_fit_counts_of_a_round():
+    """A round's fits in the vmapped program of BC, RND- and Ensemble-DAgger (N = 3, 2 seeds):
+    every lane fits everything (``every``), or each fit runs over the lanes that read it
+    (``read``: RND-DAgger's first member, Ensemble-DAgger's 3, RND-DAgger's predictor)."""
+    methods = ("bc", "rnd_dagger", "ensemble_dagger")
+    assert prof.fit_counts(methods, 2, 3, True, "every") == (18, 8, 6, 2)
+    assert prof.fit_counts(methods, 2, 3, True, "read") == (8, 8, 2, 2)
+    assert prof.fit_counts(("dagger", "lazy_dagger"), 8, 5, False, "every") == (80, 16, 0, 0)

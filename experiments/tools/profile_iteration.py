@@ -24,11 +24,12 @@ Learning (BC, RND, thresholds) is what is left: ``iterate - collect - evaluate``
   where the program trains RND, the same for the RND predictor; thresholds and statistics
   have no floor of their own and stay in the session's side.
 The ratio phase / floor says how far each half is from what its raw work costs. The floors
-are those of the vmapped program (every lane stepping and fitting every member), so
-``--floors`` goes with ``--method-axis vmap`` only. With ``--programs per-env`` (any methods
-in one program, as the benchmark runs them on an accelerator) every lane fits Ensemble-DAgger's
-N policies and, with RND-DAgger in the program, an RND predictor; the fits their methods read
-are counted, and learning is also set against a bare loop of those alone.
+are those of the vmapped program, so ``--floors`` goes with ``--method-axis vmap`` only.
+With ``--programs per-env`` (any methods in one program, as the benchmark runs them on an
+accelerator) and ``--fits every`` every lane fits Ensemble-DAgger's N policies and, with
+RND-DAgger in the program, an RND predictor; the fits their methods read are counted
+(``fit_counts``), and learning is also set against a bare loop of those alone. With
+``--fits read`` (the benchmark's default, ``Session.iterate_rows``) the round fits only those.
 
 Learning is then broken down, each part compiled and timed alone on the collected state
 (every lane, vmapped): ``Session.learn`` (statistics, BC, RND, thresholds), and the BC and
@@ -79,11 +80,16 @@ def parse_args(argv):
                     help="with --method-axis vmap: split (default: the single-policy methods, or "
                          "Ensemble-DAgger alone) or per-env (any methods in one program, every lane "
                          "fitting Ensemble-DAgger's N policies: the benchmark's accelerator default)")
+    ap.add_argument("--fits", default="read",
+                    help="with --method-axis vmap, a round's fits as the benchmark's --fits: read (each "
+                         "over the lanes whose methods read it; default) or every (every lane fits "
+                         "every member and the RND predictor)")
     ap.add_argument("--method-axis", default="vmap",
                     help="the program's methods side by side (vmap, default) or one after another "
                          "(map, the benchmark's CPU default)")
     args = ap.parse_args(argv)
     cli.check_choice("--method-axis", args.method_axis, ("vmap", "map"))
+    cli.check_choice("--fits", args.fits, ("read", "every"))
     if args.floors and args.method_axis != "vmap":
         raise ValueError("--floors: allowed with --method-axis vmap only (the floors are the vmapped program's)")
     cli.check_choice("--env", args.env, presets.ENVS + presets.TEST_ENVS)
@@ -139,7 +145,8 @@ def profile(args) -> int:
         if mapped:
             return jax.jit(lambda h, s: jax.lax.map(lambda a: seeds(*a), (h, s)))
         return jax.jit(jax.vmap(seeds, in_axes=(0, 0)))
-    batched_init, batched_step = benchmark.over_methods(session, args.method_axis, shares_first_fit(hp))
+    batched_init, batched_step = benchmark.over_methods(session, args.method_axis, shares_first_fit(hp),
+                                                        args.methods, args.fits)
     (state, _), init_first, init_s = timed(jax.jit(batched_init), hp, seed_keys(0, args.seeds, first=args.seed))
     rows = {"init (D0, first fit, evaluation)": (init_first, init_s)}
     programs = {"iterate (one round)": jax.jit(batched_step), "collect": both(collect), "evaluate": both(evaluate)}
@@ -150,7 +157,8 @@ def profile(args) -> int:
 
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}; {args.env} preset {args.preset}, "
           f"methods {','.join(args.methods)}, {args.seeds} seeds, scan unroll {cfg.scan_unroll}; collection frames per lane "
-          f"(method x seed, max): {int(np.max(steps))}; methods {'mapped' if mapped else 'vmapped'}")
+          f"(method x seed, max): {int(np.max(steps))}; methods "
+          + ("mapped" if mapped else f"vmapped, fits: {args.fits}"))
     print("| phase | first call, compile included (s) | run (s) | share of the round |")
     print("|---|---:|---:|---:|")
     it = rows["iterate (one round)"][1]
@@ -216,35 +224,32 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
     policy = networks.policy_network(cfg.policy_hidden, cfg.action_space.out_size)
     bc_fit = lambda n: bare_fit(policy, obs_dim, cfg.action_space.out_size, n, lr, cfg.bc_updates,
                                 cfg.bc_batch_size)
-    bc_floor = bc_fit(lanes * cfg.n_members)
-    rnd_floor = 0.0
     trains_rnd = gates.computes_rnd(cfg)
+    fitted, read, rnd_fitted, rnd_read = fit_counts(args.methods, args.seeds, cfg.n_members, trains_rnd, args.fits)
+    bc_floor = bc_fit(fitted)
+    rnd_floor = 0.0
     if trains_rnd:
         _, predictor = networks.rnd_networks(cfg.rnd_hidden, cfg.rnd_layers, cfg.rnd_out)
         width = rnd.input_width(rnd.input_spec(cfg), obs_dim, cfg.history_length + 1)
         rnd_fit = lambda n: bare_fit(predictor, width, cfg.rnd_out, n, float(np.max(np.asarray(hp.rnd_lr))),
-                                     cfg.rnd_updates, cfg.rnd_batch_size)
-        rnd_floor = rnd_fit(lanes)
-    # what the lanes' methods read of those fits: vmapped, every lane fits every member and
-    # (where the program trains it) the RND predictor; a method reading the ensemble's doubt
-    # reads N members, the others member 0, and only those whose gate uses RND read the
-    # predictor (gates.METHOD_PROPERTIES; BENCHMARKS.md, "The extra members on an accelerator")
-    props = [gates.METHOD_PROPERTIES[m] for m in args.methods]
-    read = args.seeds * sum(cfg.n_members if p.uses_ensemble_doubt else 1 for p in props)
-    rnd_fitted = lanes if trains_rnd else 0
-    rnd_read = args.seeds * sum(p.uses_rnd for p in props) if trains_rnd else 0
+                                     cfg.rnd_updates, cfg.rnd_batch_size) if n else 0.0
+        rnd_floor = rnd_fit(rnd_fitted)
     read_floor = None
-    if read < lanes * cfg.n_members or rnd_read < rnd_fitted:
+    if read < fitted or rnd_read < rnd_fitted:
         read_floor = bc_fit(read) + (rnd_fit(rnd_read) if rnd_read else 0.0)
+    # learning's parts run in every lane (vmapped): their floors are every lane's fits
+    every_bc, _, every_rnd, _ = fit_counts(args.methods, args.seeds, cfg.n_members, trains_rnd, "every")
+    parts_floors = ((bc_floor, rnd_floor) if (every_bc, every_rnd) == (fitted, rnd_fitted)
+                    else (bc_fit(every_bc), rnd_fit(every_rnd) if trains_rnd else 0.0))
     collect_s, eval_s = rows["collect"][1], rows["evaluate"][1]
     print(f"\nfloors at the same batch ({lanes} lanes; collection {executed} env steps executed at "
           f"batch {lanes * n_envs}, {labelled} of them "
           + ("taken by the rounds (the rest computed past their ends); " if cfg.wave_width
              else "in lanes still collecting; ") + "evaluation "
           f"{lanes * e * cfg.eval_steps} at batch {lanes * e}; BC {cfg.bc_updates} steps of "
-          f"{lanes * cfg.n_members} MLPs {tuple(cfg.policy_hidden)} at batch {cfg.bc_batch_size}"
+          f"{fitted} MLPs {tuple(cfg.policy_hidden)} at batch {cfg.bc_batch_size}"
           + (f"; RND {cfg.rnd_updates} steps at batch {cfg.rnd_batch_size}" if rnd_floor else "") + ")")
-    print(f"fits a round: BC {lanes * cfg.n_members} MLPs, {read} of them read by their methods; "
+    print(f"fits a round: BC {fitted} MLPs, {read} of them read by their methods; "
           f"RND {rnd_fitted} predictors, {rnd_read} read")
     print("| phase | session (s) | floor (s) | session / floor |")
     print("|---|---:|---:|---:|")
@@ -256,7 +261,23 @@ def floors(args, cfg, hp, session, state, steps, episodes, rows, learn_s) -> Non
         print(f"| {name} | {got:.4g} | {floor:.4g} | {got / max(floor, 1e-9):.2f}x |")
     print(f"collection: {executed / collect_s:,.0f} env steps/s executed against the bare step's "
           f"{executed / collect_floor:,.0f}; learning floor = BC {bc_floor:.2f} s + RND {rnd_floor:.2f} s")
-    learning_parts(hp, session, state, learn_s, bc_floor, rnd_floor)
+    learning_parts(hp, session, state, learn_s, *parts_floors)
+
+
+def fit_counts(methods, seeds: int, n_members: int, trains_rnd: bool, fits: str):
+    """A round's fits in a vmapped program of ``methods`` x ``seeds`` lanes: ``(policy MLPs
+    fitted, of them read by their methods, RND predictors fitted, of them read)``. A method
+    reading the ensemble's doubt reads N members, the other methods that collect member 0,
+    BC (which never refits) none; only those whose gate uses RND read the predictor
+    (gates.METHOD_PROPERTIES; BENCHMARKS.md, "The extra members on an accelerator"). With
+    ``fits`` every, every lane fits every member and (where the program trains it) the
+    predictor; with read (``Session.iterate_rows``), what is read."""
+    props = [gates.METHOD_PROPERTIES[m] for m in methods]
+    read = seeds * sum((n_members if p.uses_ensemble_doubt else 1) * p.collects for p in props)
+    rnd_read = seeds * sum(p.uses_rnd and p.collects for p in props) if trains_rnd else 0
+    if fits == "every":
+        return len(methods) * seeds * n_members, read, len(methods) * seeds if trains_rnd else 0, rnd_read
+    return read, read, rnd_read, rnd_read
 
 
 def learning_parts(hp, session, state, learn_s, bc_floor, rnd_floor) -> None:
