@@ -472,7 +472,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         refit = [i for i, m in enumerate(methods) if prop(m, "collects")]
         members = [i for i in refit if prop(methods[i], "uses_ensemble_doubt")] if cfg.n_members > 1 else []
         predictor = [i for i in refit if prop(methods[i], "uses_rnd")] if trains_rnd else []
-        rows = lambda tree, idx: jax.tree.map(lambda x: x[np.asarray(idx)], tree)
+        rows = lambda tree, idx: (tree if list(idx) == list(range(len(methods)))  # every row: no gather
+                                  else jax.tree.map(lambda x: x[np.asarray(idx)], tree))
 
         def fit_members(first, stop):
             def one(hp, s, key):
