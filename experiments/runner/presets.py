@@ -342,12 +342,11 @@ def method_groups(methods, programs: str = "split"):
     N policies, so it gets a program of its own and the single-policy methods share one with
     N = 1. ``"per-env"`` (the benchmark's default): all of an env's methods in one program
     with N policies per lane (the single-policy methods use member 0): one program compiles
-    and runs instead of two, but every lane fits N policies. On a CPU, where SGD is
-    throughput-bound, the benchmark maps the methods and each lane fits only what its method
-    reads (``--method-axis map``, ``SessionConfig.method_branches``); on an accelerator the
-    extra members cost what the fits cost once BC's SGD saturates the device (BENCHMARKS.md,
-    "The extra members on an accelerator"), so an env whose rounds are fit-bound may do
-    better split (``programs_by_env``)."""
+    and runs instead of two. Each lane still fits only what its method reads: on a CPU the
+    benchmark maps the methods (``--method-axis map``, ``SessionConfig.method_branches``); on
+    an accelerator it vmaps them and batches each fit over the lanes that read it
+    (``--fits read``, ``Session.iterate_rows``; BENCHMARKS.md, "The extra members on an
+    accelerator"). Per env: ``programs_by_env``."""
     if programs not in PROGRAMS:
         raise ValueError(f"programs {programs!r}: allowed: {', '.join(PROGRAMS)}")
     if programs == "per-env":
