@@ -892,6 +892,9 @@ def over_methods(session, method_axis: str, shared: bool = False, methods=None, 
         if fits not in FITS:
             raise ValueError(f"fits {fits!r}: allowed: {', '.join(FITS)}")
         if fits == "read":
+            if methods is None:
+                raise ValueError("fits 'read' needs methods, the method of each row of hp")
+
             def iterate_read(hp, state):  # hp [methods], state [methods, seeds]
                 return jax.vmap(lambda s: session.iterate_rows(hp, s, methods), in_axes=1, out_axes=1)(state)
             iterate_read.__name__ = "iterate"
