@@ -80,10 +80,10 @@ def train(
     a larger ensemble train exactly as they would in it (their hindsight relabelling too: each
     member draws its own).
     """
-    n = jax.tree.leaves(state.params)[0].shape[0]
-    n_keys = max(first_member + n, key_members or 0)
     if first_member < 0:
         raise ValueError(f"first_member {first_member}: allowed: 0 or more")
+    n = jax.tree.leaves(state.params)[0].shape[0]
+    n_keys = max(first_member + n, key_members or 0)
     mine = lambda k: jax.random.split(k, n_keys)[first_member:first_member + n]
     if relabel is not None:
         order, position, end = buffer_lib.episode_order(buf)
