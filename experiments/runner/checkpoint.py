@@ -12,13 +12,19 @@ Two things keep saves off the critical path:
   ``floor`` is the smallest ``count`` of any lane at the previous step (rows below it are
   final in every lane). Every step is kept; the restore lays the steps' rows over zeros in
   order, bit for bit;
-- ``save`` copies the state to host memory (so the next, donating step may reuse the
-  device buffers) and writes it in the background while the next iteration runs; the next
-  ``save``, ``restore`` and ``wait`` wait for it.
+- ``save`` copies what it stores on the state's device (the state without its rows, and
+  the rows from the floor on, in a window of a power-of-two size so that a few compiled
+  copies serve a whole run; so that the next, donating step may reuse the buffers) and
+  returns: a thread of the checkpointer's own fetches the copies to host memory, cuts the
+  rows to ``[floor, max count)`` and hands them to orbax while the next iteration runs. The next ``save`` (so at most one
+  copy waits), ``restore``, ``latest`` and ``wait`` wait for it, and raise what it raised.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import copy
+import functools
 import hashlib
 import json
 import pathlib
@@ -122,6 +128,25 @@ def row_chunk(state, lo: int, hi: int) -> dict:
 FORMAT = 2  # meta["format"]: 2 = rows saved per step since the previous floor
 
 
+def _window(lo: int, hi: int, capacity: int):
+    """``(start, size)``: a window of rows holding ``[lo, hi)``, its size a power of two (at
+    least 256) or the capacity, its start where ``lax.dynamic_slice`` leaves it."""
+    size = min(capacity, max(256, 1 << max(0, hi - lo - 1).bit_length()))
+    return min(lo, capacity - size), size
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _snapshot(state, start, size: int):
+    """On the state's device: a copy of ``state`` without its rows, and rows ``[start,
+    start + size)`` of its dataset (new buffers: ``copy`` and slices are not elided)."""
+    buf = _buffer(state)
+    rest = jax.tree.map(jnp.copy, trim_rows(state, 0))
+    if buf is None:
+        return rest, None
+    axis = len(buf.count.shape)
+    return rest, {f: jax.lax.dynamic_slice_in_dim(getattr(buf, f), start, size, axis=axis) for f in ROW_FIELDS}
+
+
 def fingerprint(run: dict) -> str:
     return hashlib.sha256(json.dumps(run, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -135,32 +160,59 @@ class SessionCheckpointer:
             self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=None, create=True))
         self.blocked_s = 0.0  # time the caller spent in save and wait (a benchmark figure)
         self._floor = 0  # rows final in every lane at the last step saved or restored
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
+        self._pending: Optional[concurrent.futures.Future] = None
 
     def save(self, iteration: int, state: Any, metrics: list) -> None:
-        """Start saving step ``iteration``; returns once ``state`` is in host memory, while
-        the files are written in the background (``wait`` waits for them)."""
+        """Start saving step ``iteration``: waits for the previous save to reach orbax, copies
+        what this step stores on the state's device and returns; the copies are fetched and
+        written in the background (``wait`` waits for them). ``state`` may be donated after."""
         t0 = time.perf_counter()
-        hi, items, span, floor = used_rows(state), {}, None, self._floor
+        self._join()
+        hi = used_rows(state)
+        span = window = None
         if hi is not None:  # the dataset's rows that may have changed, [lo, hi), apart
-            lo = min(self._floor, hi)
-            items["rows"] = ocp.args.StandardSave(jax.device_get(to_saveable(row_chunk(state, lo, hi))))
-            span, floor = [lo, hi], final_rows(state)
-            state = trim_rows(state, 0)
-        host = jax.device_get(to_saveable(state))  # the donated device buffers are free after this
+            span = [min(self._floor, hi), hi]
+            buf = _buffer(state)
+            window = _window(*span, buf.obs.shape[np.ndim(buf.count)])  # rows after the batch axes
+            floor = final_rows(state)
+        rest, rows = _snapshot(state, *(window or (0, 0)))
+        if hi is not None:
+            self._floor = floor
+        self._pending = self._pool.submit(self._write, iteration, rest, rows, span, window,
+                                          copy.deepcopy(metrics))
+        self.blocked_s += time.perf_counter() - t0
+
+    def _write(self, iteration: int, rest: Any, rows: Optional[dict], span, window, metrics: list) -> None:
+        items = {}
+        if rows is not None:
+            start = window[0]
+            cut = (slice(None),) * (np.ndim(rest.buffer.count)) + (slice(span[0] - start, span[1] - start),)
+            cut_rows = {f: np.asarray(x)[cut] for f, x in jax.device_get(rows).items()}
+            items["rows"] = ocp.args.StandardSave(jax.device_get(to_saveable(cut_rows)))
+        host = jax.device_get(to_saveable(rest))
         meta = {"fingerprint": self.fingerprint, "run": self.run, "iteration": iteration,
                 "metrics": metrics, "buffer_rows": span, "format": FORMAT}
         self.manager.save(iteration, args=ocp.args.Composite(
             state=ocp.args.StandardSave(host), meta=ocp.args.JsonSave(meta), **items))
-        self._floor = floor
-        self.blocked_s += time.perf_counter() - t0
+
+    def _join(self) -> None:
+        """Wait for the save in the background thread, raising what it raised."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
 
     def wait(self) -> None:
         """Block until the last ``save`` is on disk."""
         t0 = time.perf_counter()
-        self.manager.wait_until_finished()
-        self.blocked_s += time.perf_counter() - t0
+        try:
+            self._join()
+        finally:
+            self.manager.wait_until_finished()
+            self.blocked_s += time.perf_counter() - t0
 
     def latest(self) -> Optional[int]:
+        self._join()
         return self.manager.latest_step()
 
     def _meta(self, step: int) -> dict:
