@@ -4,7 +4,7 @@
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
-        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
+        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-nice N] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
         [--wave-width auto|N] [--evaluation apart|in-collection] [--runs in-turn|at-once]
@@ -22,7 +22,11 @@ readings, and Table 4's elsewhere; each result's config names every value's sour
 ``--defaults table4`` keeps Table 4's values. ``--devices``
 splits the seeds over devices; all programs compile at once in ``--compile-workers`` threads
 (one on a CPU), each in stages (``Stages``: init, iterate, the map's trace), and each runs
-as soon as its init is compiled. ``--compile-stages`` compiles a program's stages at once
+as soon as its init is compiled; the compile (and checkpoint-writing and plotting) threads
+run ``--compile-nice`` lower in priority than the thread that runs the programs (default
+10 on an accelerator, whose rounds are launch-bound: one host thread issues their kernels;
+0 on a CPU, whose runs and compiles share two cores either way; ``runner.threads``).
+``--compile-stages`` compiles a program's stages at once
 (``at-once``, each in a thread; the GPU default: the last stage is ready sooner) or
 one after another (``in-turn``, the CPU default: init is ready soonest, and the run's cores
 are not taken by the other stages' compiles).
@@ -111,6 +115,9 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--compile-workers", type=int, default=None,
                    help="programs compiled at once (default: 1 on a CPU backend, else one per "
                         "program up to the CPU count)")
+    p.add_argument("--compile-nice", type=int, default=None,
+                   help="how much lower the compile, checkpoint and plot threads run than the run's "
+                        "(a nice increment, 0-19; default 10 on an accelerator, 0 on a CPU)")
     p.add_argument("--programs", default="auto",
                    help="an env's methods as compiled programs: per-env (one program; default) or "
                         "split (Ensemble-DAgger apart; default on a CPU with --method-axis vmap); "
@@ -176,6 +183,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     args.overrides = {"zero_factor": args.zero_factors, "threshold_rows": args.threshold_rows}
     if args.compile_workers is not None and args.compile_workers < 1:
         raise BadInput(f"--compile-workers {args.compile_workers}: allowed values are integers >= 1")
+    if args.compile_nice is not None and not 0 <= args.compile_nice <= 19:
+        raise BadInput(f"--compile-nice {args.compile_nice}: allowed values are integers 0-19")
     if args.devices is not None:
         import jax
         visible = len(jax.devices())
@@ -700,7 +709,10 @@ class Program:
         A failure reaches the caller when it asks for that stage."""
         if self.args.compile_stages != "at-once" or len(jobs) == 1:
             return lambda name: self._timed(name, jobs[name])
-        pool = concurrent.futures.ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="stage")
+        from experiments.runner import threads
+        # each stage's thread keeps the nice value of the compile thread that starts it
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="stage",
+                                                     initializer=threads.background("rdj-stage", 0))
         futures = {name: pool.submit(self._timed, name, trace) for name, trace in jobs.items()}
         pool.shutdown(wait=False)  # the threads finish their compiles; nothing more is submitted
         return lambda name: futures[name].result()
@@ -1098,7 +1110,7 @@ def main(argv=None) -> int:
     import jax
     from tqdm import tqdm
 
-    from experiments.runner import checkpoint, timing
+    from experiments.runner import checkpoint, threads, timing
 
     from experiments import report
 
@@ -1126,10 +1138,12 @@ def main(argv=None) -> int:
         # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
         default_workers = 1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1)
         workers = args.compile_workers or max(1, default_workers)
+        nice = args.compile_nice if args.compile_nice is not None else (0 if jax.default_backend() == "cpu" else 10)
         t_compile = time.perf_counter()
         # an env's plots are drawn (in this thread, the only one that draws) as soon as its
         # last program has run, while the next env's run
-        plotter = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="plots")
+        plotter = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="plots",
+                                                        initializer=threads.background("rdj-plots", nice))
         drawn, ran, book = [], [], threading.Lock()
 
         def run_program(p) -> None:
@@ -1140,7 +1154,8 @@ def main(argv=None) -> int:
                 if all(q in ran for q in programs if q.env_name == p.env_name):
                     mine = {k: r for k, r in results.items() if k[0] == p.env_name}
                     drawn.append(plotter.submit(report.write_plots, args.out, mine, [p.env_name]))
-        with plotter, concurrent.futures.ThreadPoolExecutor(max_workers=workers) as pool:
+        with plotter, concurrent.futures.ThreadPoolExecutor(
+                max_workers=workers, initializer=threads.background("rdj-compile", nice)) as pool:
             for i, p in enumerate(todo):
                 p.run_order = i  # the programs run in this order: their stages trace in it (TRACE_LOCK)
                 pool.submit(p.compile)  # its failure reaches the run through p.stages
@@ -1173,7 +1188,7 @@ def main(argv=None) -> int:
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
-               "compile_workers": workers, "compile_stages": args.compile_stages, "runs": args.runs,
+               "compile_workers": workers, "compile_nice": nice, "compile_stages": args.compile_stages, "runs": args.runs,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,

@@ -161,6 +161,7 @@ def test_summary_records_times_and_versions(finished):
     assert 0.0 < m["checkpoint_wait_s"] < m["run_time_s"]
     assert s["programs"][0]["checkpoint_wait_s"] == m["checkpoint_wait_s"]
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
+    assert s["compile_nice"] == 0  # on a CPU the compile threads keep the run's priority
     # benchmark.COMPILER_OPTIONS["cpu"] is -O1, but the tests' XLA_FLAGS (conftest) set -O0,
     # and an option XLA_FLAGS sets is left to it
     assert "--xla_backend_optimization_level=0" in s["versions"]["XLA_FLAGS"].split()
@@ -306,6 +307,8 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
     (["--evaluation", "later"], "--evaluation 'later': allowed: apart, in-collection"),
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
+    (["--compile-nice", "20"], "--compile-nice 20: allowed values are integers 0-19"),
+    (["--compile-nice", "-1"], "--compile-nice -1: allowed values are integers 0-19"),
     (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
      "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
     (["--envs", "pointreach", "--preset", "tiny", "--picture-iteration", "3"],
@@ -608,6 +611,54 @@ def test_checkpoint_stores_new_rows_only_and_restores_bit_for_bit(tmp_path):
     shutil.rmtree(tmp_path / "ck" / "1")
     with pytest.raises(checkpoint.CheckpointError, match=r"lacks steps of its dataset \(has \[0, 2\], needs 0..2\)"):
         checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1}).restore(jax.eval_shape(lambda s: s, states[2]))
+
+
+def test_a_failed_background_save_is_raised_by_the_next_call(tmp_path, monkeypatch):
+    """``save`` returns before the files are written (a thread of the checkpointer writes
+    them); a failure there is raised by the next ``save``, ``wait`` or ``latest``, and a
+    save that succeeds is the state of its call, not of what the caller does next."""
+    ck = checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1})
+    state = {"x": np.arange(6.0)}
+    metrics = [{"iteration": 0}]
+    ck.save(0, state, metrics)
+    metrics.append({"iteration": 1})  # the caller's next round: not part of step 0
+    ck.wait()
+    meta = ck._meta(0)
+    assert meta["metrics"] == [{"iteration": 0}] and ck.latest() == 0
+    real = ck.manager.save
+
+    def full(*a, **k):
+        raise OSError("No space left on device")
+    monkeypatch.setattr(ck.manager, "save", full)
+    ck.save(1, state, metrics)  # returns: the write fails in the background
+    with pytest.raises(OSError, match="No space left on device"):
+        ck.wait()
+    monkeypatch.setattr(ck.manager, "save", real)
+    ck.save(1, state, metrics)
+    ck.wait()
+    assert ck.latest() == 1
+
+
+def test_background_threads_are_named_and_lower_in_priority():
+    """``runner.threads.background``: the pool's thread gets its OS name and a nice value
+    raised by the increment (the caller's is unchanged); a negative increment is refused."""
+    import concurrent.futures
+    import os
+    import sys
+    import threading
+    from experiments.runner import threads
+    if not sys.platform.startswith("linux"):
+        pytest.skip("per-thread names and priorities are Linux's")
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    def probe():
+        tid = threading.get_native_id()
+        return open(f"/proc/self/task/{tid}/comm").read().strip(), os.getpriority(os.PRIO_PROCESS, tid)
+    with concurrent.futures.ThreadPoolExecutor(1, initializer=threads.background("rdj-compile", 7)) as pool:
+        assert pool.submit(probe).result() == ("rdj-compile", min(19, mine + 7))
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
+    with pytest.raises(ValueError, match=r"nice -1: allowed values are integers >= 0"):
+        threads.lower_priority(-1)
 
 
 def test_compiler_options_per_backend_and_choice(monkeypatch):

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from experiments.runner import threads
 from rnd_dagger_jax import buffer as buffer_lib
 
 ROW_FIELDS = ("obs", "action", "rnd_input", "episode", "t")  # a Buffer's [..., C, ...] fields
@@ -160,7 +161,8 @@ class SessionCheckpointer:
             self.directory, options=ocp.CheckpointManagerOptions(max_to_keep=None, create=True))
         self.blocked_s = 0.0  # time the caller spent in save and wait (a benchmark figure)
         self._floor = 0  # rows final in every lane at the last step saved or restored
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint",
+                                                           initializer=threads.background("rdj-checkpoint", 0))
         self._pending: Optional[concurrent.futures.Future] = None
 
     def save(self, iteration: int, state: Any, metrics: list) -> None:
