@@ -635,6 +635,7 @@ class Program:
         self.compile_s = None
         self.stages = Stages("init", "iterate", "trace")
         self.expert_row = False
+        self.hp_host = None  # the lanes' hyperparameters as numpy, for the round's messages
 
     @property
     def fresh(self) -> bool:
@@ -672,12 +673,19 @@ class Program:
             self.state_shape, metrics_shape = shapes[0] if self.expert_row else shapes
             jobs = {"init": lambda: init.trace(self.hp_in, self.keys_in)}
             if self.bc_from:
-                bc_row = jax.jit(jax.vmap(self.session.bc_row, in_axes=(None, 0, 0)))
-                lane = lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype)
+                # the source lane taken inside the executable: in the run's thread, one call
+                # (eager slices of every leaf, each a handover of the GIL to the compile
+                # threads, took seconds beside them: BENCHMARKS.md)
+                j = self.lanes.index(self.bc_from)
+                row = jax.vmap(self.session.bc_row, in_axes=(None, 0, 0))
+
+                def bc_row(hp, state, m):
+                    lane = lambda tree: jax.tree.map(lambda x: x[j], tree)
+                    return row(hp, lane(state), lane(m))
+                bc_row = jax.jit(bc_row)
                 # on several devices the lane's seeds stay sharded: compiled at the first call
                 if self.seeds.mesh is None:
-                    jobs["bc_row"] = lambda: bc_row.trace(self.hp_bc, jax.tree.map(lane, self.state_shape),
-                                                          jax.tree.map(lane, metrics_shape))
+                    jobs["bc_row"] = lambda: bc_row.trace(self.hp_bc, self.state_shape, metrics_shape)
                 else:
                     self.bc_row = bc_row
             jobs["iterate"] = lambda: step.trace(self.hp_in, self.state_shape)
@@ -768,9 +776,11 @@ class Program:
         import jax
         from tqdm import tqdm
         from rnd_dagger_jax.session import round_warnings
+        if self.hp_host is None:
+            self.hp_host = jax.device_get(self.hp)
         for j, method in enumerate(self.lanes):
             lane = lambda tree: jax.tree.map(lambda x: x[j], tree)
-            for msg in round_warnings(i, self.cfg, lane(self.hp), lane(m)):
+            for msg in round_warnings(i, self.cfg, lane(self.hp_host), lane(m)):
                 tqdm.write(f"{self.env_name}/{method}: {msg}")
                 self.warnings.setdefault(method, []).append(msg)
 
@@ -784,9 +794,7 @@ class Program:
         compile time is the ``init`` stage's (with ``bc_row``), all it needed."""
         import jax
         import numpy as np
-        j = self.lanes.index(self.bc_from)
-        lane = lambda tree: jax.tree.map(lambda x: x[j], tree)
-        rows = self.bc_row(self.hp_bc, lane(state), lane(m))  # [seeds, K+1]
+        rows = jax.device_get(self.bc_row(self.hp_bc, state, m))  # [seeds, K+1], the source lane's
         rows = jax.tree.map(lambda x: np.asarray(x[0]), self.seeds.unpad(jax.tree.map(lambda x: x[None], rows)))
         iterations = [to_lists(jax.tree.map(lambda x: x[:, i], rows)) for i in range(self.cfg.n_iterations + 1)]
         run_s = time.perf_counter() - t0 - waited
@@ -811,6 +819,7 @@ class Program:
         round, and replayed after it, before its checkpoint."""
         if self.done:
             return {m: json.loads(f.read_text()) for m, f in self.finals.items()}
+        import jax
         args, lanes, seeds, ckpt, cfg = self.args, self.lanes, self.seeds, self.ckpt, self.cfg
         t0 = time.perf_counter()
         waited = 0.0
@@ -839,8 +848,11 @@ class Program:
                     self.write_expert(perf, t0, waited)
                 if self.bc_from:
                     self.write_bc(state, m, t0, waited)
-                iterations = [to_lists_per_method(seeds.unpad(m), lanes)]
-                self.report_round(0, seeds.unpad(m))
+                # the metrics to the host in one call, then read there: eager device ops here
+                # would each hand the GIL over to the compile threads (runner.threads)
+                m = jax.device_get(seeds.unpad(m))
+                iterations = [to_lists_per_method(m, lanes)]
+                self.report_round(0, m)
                 start = 0
                 ckpt.save(0, seeds.unpad(state), iterations)
             else:
@@ -854,8 +866,9 @@ class Program:
                 if i + 1 == args.picture_iteration:
                     pictures = trace_inputs(self.hp, state, lanes, self.folder)
                 state, m = self.step(self.hp_in, state)
-                iterations.append(to_lists_per_method(seeds.unpad(m), lanes))
-                self.report_round(i + 1, seeds.unpad(m))
+                m = jax.device_get(seeds.unpad(m))
+                iterations.append(to_lists_per_method(m, lanes))
+                self.report_round(i + 1, m)
                 # the maps are written before this round's checkpoint: a run resumed from it
                 # (which cannot replay the round) never lacks them
                 waited += replay()
@@ -1036,9 +1049,21 @@ def trace_inputs(hp, state, methods, folder: pathlib.Path) -> list:
         path = folder / method / "trace.npz"
         if method not in PICTURE_METHODS or path.exists():
             continue
-        out.append((path, jax.device_put(jax.tree.map(lambda x: x[j], hp), device),
-                    jax.device_put(jax.tree.map(lambda x: x[j, 0], state), device)))
+        out.append((path, jax.device_put(take(hp, (j,)), device), jax.device_put(take(state, (j, 0)), device)))
     return out
+
+
+_TAKE = []
+
+
+def take(tree, index: tuple):
+    """``x[index]`` of every leaf of ``tree``, in one executable (compiled once per tree
+    structure and index): in the run's thread, eager slices of each leaf would each hand the
+    GIL over to the compile threads, a wait of up to the switch interval each."""
+    import jax
+    if not _TAKE:
+        _TAKE.append(jax.jit(lambda t, index: jax.tree.map(lambda x: x[index], t), static_argnums=1))
+    return _TAKE[0](tree, index)
 
 
 def save_traces(trace, inputs: list, n_envs: int = 4) -> None:
@@ -1154,7 +1179,7 @@ def main(argv=None) -> int:
                 if all(q in ran for q in programs if q.env_name == p.env_name):
                     mine = {k: r for k, r in results.items() if k[0] == p.env_name}
                     drawn.append(plotter.submit(report.write_plots, args.out, mine, [p.env_name]))
-        with plotter, concurrent.futures.ThreadPoolExecutor(
+        with plotter, threads.switch_interval(), concurrent.futures.ThreadPoolExecutor(
                 max_workers=workers, initializer=threads.background("rdj-compile", nice)) as pool:
             for i, p in enumerate(todo):
                 p.run_order = i  # the programs run in this order: their stages trace in it (TRACE_LOCK)
@@ -1188,7 +1213,8 @@ def main(argv=None) -> int:
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
-               "compile_workers": workers, "compile_nice": nice, "compile_stages": args.compile_stages, "runs": args.runs,
+               "compile_workers": workers, "compile_nice": nice,
+               "switch_interval_s": threads.SWITCH_INTERVAL_S, "compile_stages": args.compile_stages, "runs": args.runs,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,

@@ -162,6 +162,7 @@ def test_summary_records_times_and_versions(finished):
     assert s["programs"][0]["checkpoint_wait_s"] == m["checkpoint_wait_s"]
     assert s["compile_workers"] == 1 and 0.0 < s["compile_wall_time_s"] <= s["wall_time_s"]
     assert s["compile_nice"] == 0  # on a CPU the compile threads keep the run's priority
+    assert s["switch_interval_s"] == 1e-4
     # benchmark.COMPILER_OPTIONS["cpu"] is -O1, but the tests' XLA_FLAGS (conftest) set -O0,
     # and an option XLA_FLAGS sets is left to it
     assert "--xla_backend_optimization_level=0" in s["versions"]["XLA_FLAGS"].split()
@@ -780,3 +781,15 @@ def test_merge_takes_only_the_envs_named(finished, tmp_path):
     assert report.main([f"{two}:nowhere", "--out", str(tmp_path / "bad")]) == 2
     with pytest.raises(ValueError, match=r"after ':' give envs of racecar, maze, halfcheetah, .* \(got 'nowhere'\)$"):
         report.merge([f"{two}:nowhere"], tmp_path / "bad")
+
+
+def test_switch_interval_is_set_inside_and_restored_after():
+    import sys
+    from experiments.runner import threads
+    before = sys.getswitchinterval()
+    with threads.switch_interval(2e-4) as s:
+        assert s == 2e-4 and sys.getswitchinterval() == pytest.approx(2e-4)
+    assert sys.getswitchinterval() == before
+    with pytest.raises(ValueError, match=r"switch interval 0: allowed values are > 0 seconds"):
+        with threads.switch_interval(0):
+            pass

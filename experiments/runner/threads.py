@@ -9,10 +9,18 @@ and raises its nice value by ``nice`` (Linux keeps one per thread, and the threa
 inherit it), so that under contention the scheduler runs the launching thread first. Raising
 a nice value needs no privilege; on a system without per-thread priorities (not Linux) only
 the name is set, where it can be.
+
+The cores were not what the run lacked, though: on a 16-core host beside three compiles the
+host was at most half busy, yet RaceCar's BC row took 16 s against 2.3 s alone (BENCHMARKS.md).
+The GIL was: tracing and lowering a program is Python that holds it, and every time the run's
+thread hands it over (any call into jax or XLA that releases it) it waits up to Python's
+switch interval (5 ms) to get it back, a convoy. ``switch_interval`` shortens that wait while
+the compile threads run, and the benchmark's run thread makes few such calls a round.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
@@ -53,3 +61,22 @@ def background(name: str, nice: int):
         set_os_name(name)
         lower_priority(nice)
     return init
+
+
+SWITCH_INTERVAL_S = 1e-4  # sys.setswitchinterval while programs compile beside a run (Python's: 5e-3)
+
+
+@contextlib.contextmanager
+def switch_interval(seconds: float = SWITCH_INTERVAL_S):
+    """Python's GIL switch interval set to ``seconds`` inside the block, restored after: a
+    thread that waits for the GIL gets it within that time (measured on the 2-core CPU: 60
+    cached eager slices took 0.018 s alone, 2.07 s beside a pure-Python thread at 5 ms, 0.073 s
+    at 0.1 ms)."""
+    if not seconds > 0:
+        raise ValueError(f"switch interval {seconds}: allowed values are > 0 seconds")
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(seconds)
+    try:
+        yield seconds
+    finally:
+        sys.setswitchinterval(before)
