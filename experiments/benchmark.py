@@ -4,7 +4,7 @@
         [--methods expert,bc,dagger,lazy_dagger,ensemble_dagger,hg_dagger,rnd_dagger]
         [--seeds N (default: the preset's, quick 4, paper 8)] [--seed 0] [--preset quick|paper] [--out results/NAME] [--resume]
         [--zero-factors off|literal] [--threshold-rows heldout|train]
-        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-nice N] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
+        [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-nice N] [--switch-interval S] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
         [--wave-width auto|N] [--evaluation apart|in-collection] [--runs in-turn|at-once]
@@ -25,7 +25,10 @@ splits the seeds over devices; all programs compile at once in ``--compile-worke
 as soon as its init is compiled; the compile (and checkpoint-writing and plotting) threads
 run ``--compile-nice`` lower in priority than the thread that runs the programs (default
 10 on an accelerator, whose rounds are launch-bound: one host thread issues their kernels;
-0 on a CPU, whose runs and compiles share two cores either way; ``runner.threads``).
+0 on a CPU, whose runs and compiles share two cores either way; ``runner.threads``), and
+Python's GIL switch interval is ``--switch-interval`` seconds while they compile (default 1e-4,
+Python's own 5e-3: tracing holds the GIL, and the run's thread waits up to that long each
+time it takes it back).
 ``--compile-stages`` compiles a program's stages at once
 (``at-once``, each in a thread; the GPU default: the last stage is ready sooner) or
 one after another (``in-turn``, the CPU default: init is ready soonest, and the run's cores
@@ -118,6 +121,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
     p.add_argument("--compile-nice", type=int, default=None,
                    help="how much lower the compile, checkpoint and plot threads run than the run's "
                         "(a nice increment, 0-19; default 10 on an accelerator, 0 on a CPU)")
+    p.add_argument("--switch-interval", type=float, default=None,
+                   help="Python's GIL switch interval (s) while programs compile beside a run (default 1e-4)")
     p.add_argument("--programs", default="auto",
                    help="an env's methods as compiled programs: per-env (one program; default) or "
                         "split (Ensemble-DAgger apart; default on a CPU with --method-axis vmap); "
@@ -185,6 +190,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--compile-workers {args.compile_workers}: allowed values are integers >= 1")
     if args.compile_nice is not None and not 0 <= args.compile_nice <= 19:
         raise BadInput(f"--compile-nice {args.compile_nice}: allowed values are integers 0-19")
+    if args.switch_interval is not None and not args.switch_interval > 0:
+        raise BadInput(f"--switch-interval {args.switch_interval:g}: allowed values are > 0 seconds")
     if args.devices is not None:
         import jax
         visible = len(jax.devices())
@@ -1163,6 +1170,7 @@ def main(argv=None) -> int:
         # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
         default_workers = 1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1)
         workers = args.compile_workers or max(1, default_workers)
+        switch_s = args.switch_interval or threads.SWITCH_INTERVAL_S
         nice = args.compile_nice if args.compile_nice is not None else (0 if jax.default_backend() == "cpu" else 10)
         t_compile = time.perf_counter()
         # an env's plots are drawn (in this thread, the only one that draws) as soon as its
@@ -1179,7 +1187,7 @@ def main(argv=None) -> int:
                 if all(q in ran for q in programs if q.env_name == p.env_name):
                     mine = {k: r for k, r in results.items() if k[0] == p.env_name}
                     drawn.append(plotter.submit(report.write_plots, args.out, mine, [p.env_name]))
-        with plotter, threads.switch_interval(), concurrent.futures.ThreadPoolExecutor(
+        with plotter, threads.switch_interval(switch_s), concurrent.futures.ThreadPoolExecutor(
                 max_workers=workers, initializer=threads.background("rdj-compile", nice)) as pool:
             for i, p in enumerate(todo):
                 p.run_order = i  # the programs run in this order: their stages trace in it (TRACE_LOCK)
@@ -1214,7 +1222,7 @@ def main(argv=None) -> int:
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
                "compile_workers": workers, "compile_nice": nice,
-               "switch_interval_s": threads.SWITCH_INTERVAL_S, "compile_stages": args.compile_stages, "runs": args.runs,
+               "switch_interval_s": switch_s, "compile_stages": args.compile_stages, "runs": args.runs,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,

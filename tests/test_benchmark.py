@@ -310,6 +310,7 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
     (["--compile-nice", "20"], "--compile-nice 20: allowed values are integers 0-19"),
     (["--compile-nice", "-1"], "--compile-nice -1: allowed values are integers 0-19"),
+    (["--switch-interval", "0"], "--switch-interval 0: allowed values are > 0 seconds"),
     (["--envs", "pointreach", "--preset", "tiny", "--wave-width", "4"],
      "--wave-width 4: the tiny preset of env 'pointreach' runs 4 envs at once; allowed there: auto or 0"),
     (["--envs", "pointreach", "--preset", "tiny", "--picture-iteration", "3"],

@@ -14,6 +14,8 @@
 # EXTRA adds benchmark flags (EXTRA="--runs at-once --evaluation in-collection"), and SUFFIX
 # names the run's folder apart (results/gpu-<envs>_<SUFFIX>), so that a variant does not
 # resume another's run.
+# THREADS=1 runs experiments.tools.thread_cpu beside each run: CPU seconds per thread name every
+# 5 s, into $OUT/threads-<name>.txt (whether the run's thread waits while others compile).
 # Merge them here with: python -m experiments.report results/gpu-* --out results/paper-<card>
 set -o pipefail
 start=$(date +%s); budget=${BUDGET_S:-570}
@@ -37,6 +39,7 @@ for envs in ${@:-racecar maze halfcheetah}; do
   left=$(( budget - ($(date +%s) - start) - 15 ))
   if [ $left -le 30 ]; then echo "paper.sh: no time left for $envs"; break; fi
   ( while sleep 30; do [ -d results/gpu-$name ] && pack $name; done ) & snap=$!
+  [ "${THREADS:-0}" = 1 ] && { python3 -m experiments.tools.thread_cpu --every 5 > $OUT/threads-$name.txt 2>&1 & }
   timeout --signal=INT --kill-after=10 $left \
     python3 -m experiments.benchmark --envs $envs ${METHODS:+--methods $METHODS} --out results/gpu-$name --resume $COMPILER_FLAG ${EXTRA} 2>&1 | tee $OUT/$name.log
   echo "paper.sh: $envs exited with $? after $(( $(date +%s) - start )) s"

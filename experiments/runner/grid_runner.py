@@ -569,38 +569,42 @@ def run_all(grids_: List[MethodGrid], args, options, lock, on_done: Callable[[Me
     from experiments.runner import timing
     probe = timing.machine_probe()  # this machine's speed, kept beside each chunk's run_s
     workers = args.compile_workers or (1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1))
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers)
+    from experiments.runner import threads
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers, initializer=threads.background("rdj-compile", 0))
     for i, c in enumerate(todo):
         c.run_order = i  # they run in this order (earliest first among those compiled): trace in it too
-    futures = {pool.submit(c.compile, mesh, options, lock): c for c in todo}
-    pending = set(futures)
-    interrupted = False
-    try:
-        while pending:
-            timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
-            ready, _ = concurrent.futures.wait(pending, timeout=timeout,
-                                               return_when=concurrent.futures.FIRST_COMPLETED)
-            if not ready:  # the deadline came while these were still compiling
-                break
-            fut = min(ready, key=lambda f: todo.index(futures[f]))
-            pending.remove(fut)
-            c = fut.result()
-            if deadline is not None and time.monotonic() >= deadline:
-                left += c.missing()
-                continue
-            left += c.run(device, deadline, every, probe)
-            if c.mg.done():
-                on_done(c.mg)
-    except BaseException:  # Ctrl-C: a command (run_main) leaves at once, the finished chunks written
-        interrupted = _COMMAND_STARTED is not None
-        raise
-    finally:
-        for f in pending:
-            f.cancel()
-        # a compilation still running when the deadline came, or at a command's interrupt, is
-        # abandoned, not waited for (called from other code, an interrupt waits for it: its
-        # thread would write the combination's meta file later)
-        pool.shutdown(wait=deadline is None and not interrupted, cancel_futures=True)
+    # the combinations trace (Python, holding the GIL) beside a running chunk: a short switch
+    # interval keeps the run's thread from waiting behind them (threads.switch_interval)
+    with threads.switch_interval():
+        futures = {pool.submit(c.compile, mesh, options, lock): c for c in todo}
+        pending = set(futures)
+        interrupted = False
+        try:
+            while pending:
+                timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+                ready, _ = concurrent.futures.wait(pending, timeout=timeout,
+                                                   return_when=concurrent.futures.FIRST_COMPLETED)
+                if not ready:  # the deadline came while these were still compiling
+                    break
+                fut = min(ready, key=lambda f: todo.index(futures[f]))
+                pending.remove(fut)
+                c = fut.result()
+                if deadline is not None and time.monotonic() >= deadline:
+                    left += c.missing()
+                    continue
+                left += c.run(device, deadline, every, probe)
+                if c.mg.done():
+                    on_done(c.mg)
+        except BaseException:  # Ctrl-C: a command (run_main) leaves at once, the finished chunks written
+            interrupted = _COMMAND_STARTED is not None
+            raise
+        finally:
+            for f in pending:
+                f.cancel()
+            # a compilation still running when the deadline came, or at a command's interrupt, is
+            # abandoned, not waited for (called from other code, an interrupt waits for it: its
+            # thread would write the combination's meta file later)
+            pool.shutdown(wait=deadline is None and not interrupted, cancel_futures=True)
     for f in pending:
         left += futures[f].missing()
     return left
