@@ -11,7 +11,7 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     # the benchmark's accelerator program: the methods vmapped in one program (--programs per-env)
     # with every lane fitting every member (--fits every), as the benchmark's program did
     assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "bc,rnd_dagger,ensemble_dagger",
-                      "--programs", "per-env", "--fits", "every", "--seeds", "2", "--floors",
+                      "--programs", "per-env", "--fits", "every", "--seeds", "2", "--floors", "--collect-parts",
                       "--trace", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     # --trace: one Perfetto trace a phase; on the CPU backend their lanes are XLA:CPU's thunks
@@ -59,17 +59,8 @@ def test_tiny_run_prints_every_phase(capsys, tmp_path):
     assert rest == pytest.approx(learn - bc_fit - rnd_fit, rel=1e-3, abs=1e-3)
     learning = float(re.search(rf"\| learning \| {num} \|", out).group(1))
     assert book == pytest.approx(learning - learn, rel=1e-3, abs=1e-3)
-    assert "collection returning one of its outputs" not in out  # --collect-parts only
-
-
-def test_collect_parts_time_each_output_of_the_collection(capsys):
-    """``--collect-parts`` (one method's program, the smallest that has every field of D):
-    the collection returning one output at a time, in this order, and everything at once
-    being the collection's own figure."""
-    assert prof.main(["--env", "pointreach", "--preset", "tiny", "--methods", "rnd_dagger", "--seeds", "2",
-                      "--collect-parts"]) == 0
-    out = capsys.readouterr().out
-    table = out[out.index("collection returning one of its outputs"):]
+    # --collect-parts: the collection returning one output at a time, in this order
+    table = out[out.index("collection returning one of its outputs"):out.index("where the device time goes")]
     names = [line.split("|")[1].strip() for line in table.splitlines()[3:] if line.startswith("| ")]
     assert names == ["the counts alone", "the counters", "the carry", "D's count", "D's obs", "D's action",
                      "D's rnd_input", "D's episode", "D's t", "everything"]
