@@ -11,7 +11,8 @@ a nice value needs no privilege; on a system without per-thread priorities (not 
 the name is set, where it can be.
 
 The cores were not what the run lacked, though: on a 16-core host beside three compiles the
-host was at most half busy, yet RaceCar's BC row took 16 s against 2.3 s alone (BENCHMARKS.md).
+host was mostly under half busy, yet RaceCar's BC row took 16 s against 2.3 s alone
+(BENCHMARKS.md).
 The GIL was: tracing and lowering a program is Python that holds it, and every time the run's
 thread hands it over (any call into jax or XLA that releases it) it waits up to Python's
 switch interval (5 ms) to get it back, a convoy. ``switch_interval`` shortens that wait while
