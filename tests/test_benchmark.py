@@ -615,6 +615,21 @@ def test_checkpoint_stores_new_rows_only_and_restores_bit_for_bit(tmp_path):
         checkpoint.SessionCheckpointer(tmp_path / "ck", {"run": 1}).restore(jax.eval_shape(lambda s: s, states[2]))
 
 
+def test_a_saves_window_of_rows_holds_the_span_in_few_sizes():
+    """``checkpoint._window(lo, hi, capacity)``: a power-of-two size (at least 256, at most the
+    capacity) holding ``[lo, hi)``, started where ``lax.dynamic_slice`` leaves it."""
+    assert checkpoint._window(0, 0, 24000) == (0, 256)
+    assert checkpoint._window(4000, 6000, 24000) == (4000, 2048)
+    assert checkpoint._window(4000, 6048, 24000) == (4000, 2048)
+    assert checkpoint._window(4000, 6049, 24000) == (4000, 4096)
+    assert checkpoint._window(22000, 24000, 24000) == (21952, 2048)  # clamped to the end
+    assert checkpoint._window(1000, 21000, 21000) == (0, 21000)  # wider than a power of two fits
+    assert checkpoint._window(10, 20, 100) == (0, 100)
+    for lo, hi, cap in ((0, 0, 24000), (22000, 24000, 24000), (1000, 21000, 21000), (7, 300, 300)):
+        start, size = checkpoint._window(lo, hi, cap)
+        assert 0 <= start <= lo and hi <= start + size <= cap
+
+
 def test_a_failed_background_save_is_raised_by_the_next_call(tmp_path, monkeypatch):
     """``save`` returns before the files are written (a thread of the checkpointer writes
     them); a failure there is raised by the next ``save``, ``wait`` or ``latest``, and a
