@@ -24,8 +24,8 @@ splits the seeds over devices; all programs compile at once in ``--compile-worke
 (one on a CPU), each in stages (``Stages``: init, iterate, the map's trace), and each runs
 as soon as its init is compiled; the compile (and checkpoint-writing and plotting) threads
 run ``--compile-nice`` lower in priority than the thread that runs the programs (default
-10 on an accelerator, whose rounds are launch-bound: one host thread issues their kernels;
-0 on a CPU, whose runs and compiles share two cores either way; ``runner.threads``), and
+10 on an accelerator, 0 on a CPU, whose runs and compiles share two cores either way; on one
+H200 it changed little, as the host's cores were mostly idle: ``runner.threads``), and
 Python's GIL switch interval is ``--switch-interval`` seconds while they compile (default 1e-4,
 Python's own 5e-3: tracing holds the GIL, and the run's thread waits up to that long each
 time it takes it back).
@@ -69,6 +69,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import dataclasses
+import functools
 import json
 import os
 import pathlib
@@ -1060,17 +1061,17 @@ def trace_inputs(hp, state, methods, folder: pathlib.Path) -> list:
     return out
 
 
-_TAKE = []
+@functools.cache
+def _take():
+    import jax
+    return jax.jit(lambda t, index: jax.tree.map(lambda x: x[index], t), static_argnums=1)
 
 
 def take(tree, index: tuple):
     """``x[index]`` of every leaf of ``tree``, in one executable (compiled once per tree
     structure and index): in the run's thread, eager slices of each leaf would each hand the
     GIL over to the compile threads, a wait of up to the switch interval each."""
-    import jax
-    if not _TAKE:
-        _TAKE.append(jax.jit(lambda t, index: jax.tree.map(lambda x: x[index], t), static_argnums=1))
-    return _TAKE[0](tree, index)
+    return _take()(tree, index)
 
 
 def save_traces(trace, inputs: list, n_envs: int = 4) -> None:

@@ -71,8 +71,8 @@ SWITCH_INTERVAL_S = 1e-4  # sys.setswitchinterval while programs compile beside 
 def switch_interval(seconds: float = SWITCH_INTERVAL_S):
     """Python's GIL switch interval set to ``seconds`` inside the block, restored after: a
     thread that waits for the GIL gets it within that time (measured on the 2-core CPU: 60
-    cached eager slices took 0.018 s alone, 2.07 s beside a pure-Python thread at 5 ms, 0.073 s
-    at 0.1 ms)."""
+    cached eager slices took 0.012 s alone, 1.93 s beside a pure-Python thread at 5 ms, 0.069 s
+    at 0.1 ms; ``results/measured/2026-12-24/gil-convoy-cpu/``)."""
     if not seconds > 0:
         raise ValueError(f"switch interval {seconds}: allowed values are > 0 seconds")
     before = sys.getswitchinterval()
