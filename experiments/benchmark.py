@@ -748,16 +748,18 @@ class Program:
         return compiled
 
     def trace_job(self):
-        """The picture round's trace (one method, seed 0) to compile with the rest (a
-        function that traces it), or None when no map is due (no picture method, or its
-        round is out of range)."""
+        """The picture round's trace (seed 0 of every pictured lane, the lanes vmapped: one
+        executable and one rollout for all their maps) to compile with the rest (a function
+        that traces it), or None when no map is due (no picture method, or its round is out
+        of range)."""
         import jax
-        pictured = [m for m in self.lanes if m in PICTURE_METHODS]
+        pictured = picture_lanes(self.lanes)
         if not pictured or not 1 <= self.args.picture_iteration <= self.cfg.n_iterations:
             return None
-        hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), self.hp)
-        s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), self.state_shape)
-        trace = jax.jit(self.session.trace, static_argnums=2)
+        n = len(pictured)
+        hp_j = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n,) + x.shape[1:], x.dtype), self.hp)
+        s_j0 = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n,) + x.shape[2:], x.dtype), self.state_shape)
+        trace = jax.jit(jax.vmap(self.session.trace, in_axes=(0, 0, None)), static_argnums=2)
         return lambda: trace.trace(hp_j, s_j0, trace_chunks(self.cfg))
 
     def result(self, method: str, iterations: list, wall: float, run_s: float, wait_s, compile_wait_s: float,
@@ -1045,20 +1047,25 @@ def trace_chunks(cfg) -> int:
     return max(1, (2 * cfg.eval_steps) // cfg.chunk_steps)
 
 
-def trace_inputs(hp, state, methods, folder: pathlib.Path) -> list:
-    """``(path, hp, state)`` of seed 0 of each lane whose map is due (a picture method whose
-    ``trace.npz`` is not written yet), sliced out of the batched ``hp`` / ``state``
-    ``[methods, seeds, ...]`` onto seed 0's device, so that they outlive the donated state."""
+def picture_lanes(methods) -> list:
+    """The indices of the lanes of ``methods`` that have maps (``PICTURE_METHODS``)."""
+    return [j for j, m in enumerate(methods) if m in PICTURE_METHODS]
+
+
+def trace_inputs(hp, state, methods, folder: pathlib.Path):
+    """``(paths, hp, state)``: the map files of the pictured lanes (``picture_lanes``) and
+    seed 0 of each of those lanes, stacked, sliced out of the batched ``hp`` / ``state``
+    ``[methods, seeds, ...]`` in one executable onto seed 0's device, so that they outlive
+    the donated state; None when every map is written already (a resumed run)."""
     import jax
 
+    lanes = picture_lanes(methods)
+    paths = [folder / methods[j] / "trace.npz" for j in lanes]
+    if not lanes or all(p.exists() for p in paths):
+        return None
     device = jax.devices()[0]  # seed 0's shard: the executable's device
-    out = []
-    for j, method in enumerate(methods):
-        path = folder / method / "trace.npz"
-        if method not in PICTURE_METHODS or path.exists():
-            continue
-        out.append((path, jax.device_put(take(hp, (j,)), device), jax.device_put(take(state, (j, 0)), device)))
-    return out
+    index = (tuple(lanes),)
+    return paths, jax.device_put(take(hp, index), device), jax.device_put(take(state, index + (0,)), device)
 
 
 @functools.cache
@@ -1074,18 +1081,24 @@ def take(tree, index: tuple):
     return _take()(tree, index)
 
 
-def save_traces(trace, inputs: list, n_envs: int = 4) -> None:
-    """Frames of seed 0's next collection round for the methods that have maps (the same
+def save_traces(trace, inputs, n_envs: int = 4) -> None:
+    """Frames of seed 0's next collection round for the lanes that have maps (the same
     frames that round will see, as ``trace`` replays the collection's keys), from
-    ``trace_inputs``. ``trace`` is the executable of ``session.trace`` that ``Program.compile`` made from ``Program.trace_job``."""
+    ``trace_inputs``: one call for all of them, each map written where it is not yet.
+    ``trace`` is the executable of ``session.trace`` (vmapped over those lanes) that
+    ``Program.compile`` made from ``Program.trace_job``."""
+    import jax
     import numpy as np
 
-    for path, hp_j, s_j0 in inputs:
-        frames = trace(hp_j, s_j0)
+    paths, hp, state = inputs
+    frames = jax.device_get(trace(hp, state))  # [lanes, frames, envs, ...]
+    for j, path in enumerate(paths):
+        if path.exists():
+            continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, pos=np.asarray(frames.pos)[:, :n_envs],
-                            expert=np.asarray(frames.expert)[:, :n_envs],
-                            done=np.asarray(frames.done)[:, :n_envs])
+        np.savez_compressed(path, pos=np.asarray(frames.pos[j])[:, :n_envs],
+                            expert=np.asarray(frames.expert[j])[:, :n_envs],
+                            done=np.asarray(frames.done[j])[:, :n_envs])
 
 
 def run_at_once(programs: list, run_program) -> None:

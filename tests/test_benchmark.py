@@ -141,6 +141,35 @@ def test_table_and_plots(finished):
     assert not (finished / "pointreach" / "bc" / "trace.npz").exists()
 
 
+def test_the_maps_of_several_lanes_are_traced_in_one_call(tmp_path):
+    """Seed 0 of every pictured lane, stacked and traced at once; a map already written is kept."""
+    import collections
+    import jax.numpy as jnp
+    methods = ["bc", "lazy_dagger", "dagger", "rnd_dagger"]
+    hp = {"lr": jnp.arange(4.0)}
+    state = {"x": jnp.arange(8.0).reshape(4, 2)}  # [methods, seeds]
+    paths, hp_j, s_j = benchmark.trace_inputs(hp, state, methods, tmp_path)
+    assert paths == [tmp_path / "lazy_dagger" / "trace.npz", tmp_path / "rnd_dagger" / "trace.npz"]
+    assert hp_j["lr"].tolist() == [1.0, 3.0] and s_j["x"].tolist() == [2.0, 6.0]
+    Frames = collections.namedtuple("Frames", "pos expert done")
+    calls = []
+
+    def trace(hp, s):  # [lanes] -> [lanes, frames, envs, ...]
+        calls.append(s["x"].tolist())
+        x = s["x"][:, None, None, None] + jnp.zeros((2, 6, 5, 3))
+        return Frames(x[..., :2], x[..., 0] > 2.0, x[..., 0] > 5.0)
+    (tmp_path / "rnd_dagger").mkdir()
+    np.savez_compressed(tmp_path / "rnd_dagger" / "trace.npz", pos=np.zeros(1))
+    benchmark.save_traces(trace, (paths, hp_j, s_j), n_envs=4)
+    assert calls == [[2.0, 6.0]]
+    lazy = np.load(paths[0])
+    assert lazy["pos"].shape == (6, 4, 2) and (lazy["pos"] == 2.0).all()
+    assert not lazy["expert"].any() and not lazy["done"].any()
+    assert np.load(paths[1])["pos"].shape == (1,)  # written before: kept
+    assert benchmark.trace_inputs(hp, state, methods, tmp_path) is None  # every map there
+    assert benchmark.trace_inputs(hp, state, ["bc", "dagger"], tmp_path) is None  # none to draw
+
+
 def test_summary_records_times_and_versions(finished):
     s = json.loads((finished / "summary.json").read_text())
     assert s["preset"] == "tiny" and s["seeds"] == 2
