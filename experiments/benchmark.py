@@ -431,16 +431,29 @@ DEFAULTS = ("grid", "table4")
 # functions and other names, and its persistent-cache key changes from run to run
 # (2026-12-13: two of the three `init` programs missed a warm cache on the H100). Lowering
 # a traced jaxpr to its module, and XLA's compile, still run in parallel. The programs then
-# run one at a time in the order they were built, so the lock serves the stage needed
-# soonest first (``rank``: the program's place, then the stage's: ``STAGE_ORDER``).
+# run one at a time in the order they were built, so the lock serves first the stage
+# needed soonest, and among the later programs the stage that takes longest to be ready
+# (``trace_rank``).
 TRACE_LOCK = TraceLock()
 STAGE_ORDER = ("shape", "init", "bc_row", "iterate", "trace")
 
 
 def trace_rank(program, stage: str) -> tuple:
-    """``TRACE_LOCK``'s rank of a program's stage: the program's place in the run order
-    (``run_order``, set before it compiles; 0 if unset), then the stage's."""
-    return (getattr(program, "run_order", 0), STAGE_ORDER.index(stage))
+    """``TRACE_LOCK``'s rank of a program's stage, lowest first: (tier, the program's place
+    in the run order (``run_order``, set before it compiles; 0 if unset), the stage's place
+    in ``STAGE_ORDER``). Tier 0: the first program's stages but its map's trace (it runs as
+    soon as they are ready). Tier 1: every later program's ``shape`` and ``init``: a later
+    program's ``init`` is needed only once the runs before it have ended, but it is the
+    longest compile (HalfCheetah's 85-91 s of XLA on a GPU, 2026-12-24): ranked behind every
+    stage of the programs that run before it, as it was, HalfCheetah's ``init`` traced last
+    and the run waited for it (BENCHMARKS.md). Tier 2: the later programs' ``bc_row`` and
+    ``iterate``. Tier 3: the maps' traces, needed after a program's first round."""
+    order, i = getattr(program, "run_order", 0), STAGE_ORDER.index(stage)
+    if stage == "trace":
+        return (3, order, i)
+    if order == 0:
+        return (0, order, i)
+    return (1 if stage in ("shape", "init") else 2, order, i)
 
 
 def xla_flag_names() -> set:

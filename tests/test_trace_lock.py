@@ -59,8 +59,9 @@ def test_one_holder_at_a_time_and_a_release_unheld_is_an_error():
 
 def test_the_benchmark_traces_stages_in_the_order_the_programs_run(monkeypatch):
     """``Program._timed`` holds ``TRACE_LOCK`` at ``trace_rank``: with the lock busy, the
-    stages that queue up trace by program (``run_order``), then init, bc_row, iterate,
-    trace, whatever order their threads came in."""
+    stages that queue up trace in tiers (the first program's, then the later programs'
+    inits, then their other stages, then the maps' traces), by program (``run_order``) and
+    stage within a tier, whatever order their threads came in."""
     lock = TraceLock()
     monkeypatch.setattr(benchmark, "TRACE_LOCK", lock)
     traced = []
@@ -71,7 +72,8 @@ def test_the_benchmark_traces_stages_in_the_order_the_programs_run(monkeypatch):
             traced.append(label)
             return types.SimpleNamespace(lower=lambda: lowered)
         return trace
-    stages = [(2, "init"), (1, "trace"), (0, "iterate"), (1, "init"), (0, "init"), (2, "bc_row"), (0, "bc_row")]
+    stages = [(2, "init"), (1, "trace"), (0, "iterate"), (1, "init"), (0, "init"), (2, "bc_row"), (0, "bc_row"),
+              (0, "trace"), (1, "iterate")]
     programs = {o: types.SimpleNamespace(run_order=o, args=types.SimpleNamespace(compiler_options="none"),
                                          compile_parts_s={}) for o in range(3)}
     lock.acquire((0, 0))
@@ -84,9 +86,10 @@ def test_the_benchmark_traces_stages_in_the_order_the_programs_run(monkeypatch):
     lock.release()
     for t in threads:
         t.join()
-    assert traced == [(0, "init"), (0, "bc_row"), (0, "iterate"), (1, "init"), (1, "trace"),
-                      (2, "init"), (2, "bc_row")]
-    assert benchmark.trace_rank(types.SimpleNamespace(), "shape") == (0, 0)
+    assert traced == [(0, "init"), (0, "bc_row"), (0, "iterate"), (1, "init"), (2, "init"),
+                      (1, "iterate"), (2, "bc_row"), (0, "trace"), (1, "trace")]
+    assert benchmark.trace_rank(types.SimpleNamespace(), "shape") == (0, 0, 0)
+    assert benchmark.trace_rank(types.SimpleNamespace(run_order=2), "shape") == (1, 2, 0)
 
 
 def test_a_waiter_interrupted_leaves_the_queue():
