@@ -1137,13 +1137,14 @@ def run_at_once(programs: list, run_program) -> None:
         f.result()  # the first failure is the run's
 
 
-def build_programs(args, run: dict) -> list:
-    """Every env's programs, in run order: its learning methods' (``presets.method_groups``)
-    and its expert row, which its first program that starts afresh computes in its ``init``
-    (``Program.add_expert_row``), or a program of its own (``ExpertRow``) where none does."""
+def env_programs(args, run: dict):
+    """Each env's programs (a list per env, envs in run order): its learning methods'
+    (``presets.method_groups``) and its expert row, which its first program that starts
+    afresh computes in its ``init`` (``Program.add_expert_row``), or a program of its own
+    (``ExpertRow``) where none does. A generator: the benchmark compiles an env's programs
+    while it builds the next env's."""
     from experiments.runner import presets
     learners = [m for m in args.methods if m != "expert"]
-    programs = []
     for e in args.envs:
         own = [Program(e, g, args, run) for g in presets.method_groups(learners, args.program_groups[e])]
         if "expert" in args.methods:
@@ -1151,9 +1152,13 @@ def build_programs(args, run: dict) -> list:
             if host is not None and not (args.out / e / "expert" / "metrics.json").exists():
                 host.add_expert_row()
             else:
-                programs.append(ExpertRow(e, args))
-        programs += own
-    return programs
+                own.insert(0, ExpertRow(e, args))
+        yield own
+
+
+def build_programs(args, run: dict) -> list:
+    """Every env's programs, in run order (``env_programs``)."""
+    return [p for own in env_programs(args, run) for p in own]
 
 
 def main(argv=None) -> int:
@@ -1186,16 +1191,17 @@ def main(argv=None) -> int:
     results = {}
     bar_factory = lambda desc, total: tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, file=sys.stdout)
     try:
-        # Every program is built first (an env's expert row in its first program's init, or a
-        # program of its own where no program of the env starts afresh), then all compile
-        # at once in threads (XLA compiles outside the GIL); each runs as soon as its init
-        # is compiled, one at a time, the earliest submitted first among those ready, and
-        # waits for the rest of its compile where it needs it (Stages).
-        programs = build_programs(args, run)
-        todo = [p for p in programs if not p.done]
+        # Each env's programs are built (an env's expert row in its first program's init, or
+        # a program of its own where no program of the env starts afresh) and submitted to
+        # compile while the next env's are built (the first env's tracing starts after its
+        # own build, not after every env's: HalfCheetah's takes 8-9 s), all compiling at once
+        # in threads (XLA compiles outside the GIL); each runs as soon as its init is
+        # compiled, one at a time, the earliest submitted first among those ready, and waits
+        # for the rest of its compile where it needs it (Stages).
         # On a CPU backend the programs' runs need the same cores: compiling at once measured
-        # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once.
-        default_workers = 1 if jax.default_backend() == "cpu" else min(len(todo), os.cpu_count() or 1)
+        # no faster there (BENCHMARKS.md), so one at a time; on an accelerator, all at once
+        # (the pool starts a thread per program submitted, up to the cores).
+        default_workers = 1 if jax.default_backend() == "cpu" else os.cpu_count() or 1
         workers = args.compile_workers or max(1, default_workers)
         switch_s = args.switch_interval or threads.SWITCH_INTERVAL_S
         nice = args.compile_nice if args.compile_nice is not None else (0 if jax.default_backend() == "cpu" else 10)
@@ -1216,9 +1222,15 @@ def main(argv=None) -> int:
                     drawn.append(plotter.submit(report.write_plots, args.out, mine, [p.env_name]))
         with plotter, threads.switch_interval(switch_s), concurrent.futures.ThreadPoolExecutor(
                 max_workers=workers, initializer=threads.background("rdj-compile", nice)) as pool:
-            for i, p in enumerate(todo):
-                p.run_order = i  # the programs run in this order: their stages trace in it (TRACE_LOCK)
-                pool.submit(p.compile)  # its failure reaches the run through p.stages
+            programs, todo = [], []
+            for own in env_programs(args, run):  # a build's failure waits for the compiles under way
+                for p in own:
+                    programs.append(p)
+                    if not p.done:
+                        p.run_order = len(todo)  # the programs run in this order: their stages trace in it (TRACE_LOCK)
+                        todo.append(p)
+                        pool.submit(p.compile)  # its failure reaches the run through p.stages
+            workers = min(workers, max(1, len(todo)))  # the compile threads the pool started
             for p in (p for p in programs if p.done):
                 run_program(p)
             if args.runs == "at-once":  # each run waits for its own init (Stages)
