@@ -170,6 +170,38 @@ def test_the_maps_of_several_lanes_are_traced_in_one_call(tmp_path):
     assert benchmark.trace_inputs(hp, state, ["bc", "dagger"], tmp_path) is None  # none to draw
 
 
+def test_an_envs_programs_are_built_when_the_run_asks_for_them(monkeypatch, tmp_path):
+    """``env_programs`` builds one env's programs at a time, so the benchmark compiles an
+    env's while it builds the next's; an env's expert row goes into its fresh program's init,
+    or a program of its own ahead of the env's where its program resumes."""
+    import types
+    built = []
+
+    class Fake:
+        def __init__(self, env, methods, args, run):
+            built.append((env, tuple(methods)))
+            self.env_name, self.fresh, self.expert = env, env != "maze", False
+
+        def add_expert_row(self):
+            self.expert = True
+
+    class FakeRow:
+        def __init__(self, env, args):
+            self.env_name = env
+    monkeypatch.setattr(benchmark, "Program", Fake)
+    monkeypatch.setattr(benchmark, "ExpertRow", FakeRow)
+    args = types.SimpleNamespace(methods=["expert", "bc", "dagger"], envs=["racecar", "maze"], out=tmp_path,
+                                 program_groups={"racecar": "per-env", "maze": "per-env"})
+    programs = benchmark.env_programs(args, {})
+    assert built == []
+    racecar = next(programs)
+    assert built == [("racecar", ("bc", "dagger"))] and len(racecar) == 1 and racecar[0].expert
+    maze = next(programs)
+    assert built[1:] == [("maze", ("bc", "dagger"))]
+    assert [type(p) for p in maze] == [FakeRow, Fake] and not maze[1].expert
+    assert next(programs, None) is None
+
+
 def test_summary_records_times_and_versions(finished):
     s = json.loads((finished / "summary.json").read_text())
     assert s["preset"] == "tiny" and s["seeds"] == 2
