@@ -606,6 +606,15 @@ def jax_fold_iterations(keys, n: int):
     return jax.vmap(lambda i: jax.vmap(lambda k: jax.random.fold_in(k, i))(keys))(jnp.arange(n))
 
 
+@dataclasses.dataclass(frozen=True)
+class Pretraced:
+    """A stage traced already (``jit(f).trace(...)``), with the seconds its trace took and
+    waited for ``TRACE_LOCK``: ``Program._timed`` lowers and compiles it without the lock."""
+    traced: object
+    trace_s: float
+    lock_wait_s: float
+
+
 class Program:
     """One env's learning methods as ONE compiled program (SessionConfig.method = 'any'):
     vmap over methods of vmap over seeds. The constructor builds it (host work), ``compile``
@@ -689,10 +698,16 @@ class Program:
             if self.expert_row:
                 batched_init = with_expert_row(batched_init, self.session, self.cfg.n_iterations)
             init, step = self.seeds.compile(batched_init, batched_step)
+            # init traced once, for the state's shape and as its own stage, which so needs
+            # the lock no more (it waited there for a later program's trace: 7.5 s on RaceCar)
+            t_wait = time.perf_counter()
             with TRACE_LOCK.ranked(trace_rank(self, "shape")):
-                shapes = jax.eval_shape(init, self.hp_in, self.keys_in)
+                t_trace = time.perf_counter()
+                traced_init = init.trace(self.hp_in, self.keys_in)
+            traced_init = Pretraced(traced_init, time.perf_counter() - t_trace, t_trace - t_wait)
+            shapes = traced_init.traced.out_info
             self.state_shape, metrics_shape = shapes[0] if self.expert_row else shapes
-            jobs = {"init": lambda: init.trace(self.hp_in, self.keys_in)}
+            jobs = {"init": traced_init}
             if self.bc_from:
                 # the source lane taken inside the executable: in the run's thread, one call
                 # (eager slices of every leaf, each a handover of the GIL to the compile
@@ -747,17 +762,22 @@ class Program:
         return lambda name: futures[name].result()
 
     def _timed(self, name: str, trace):
-        """``trace()``'s executable (``jit(f).trace(...)``, under ``TRACE_LOCK``), lowered and
-        compiled; its tracing + lowering time, compile time and wait for the lock recorded."""
+        """``trace()``'s executable (``jit(f).trace(...)``, under ``TRACE_LOCK``; or a
+        ``Pretraced``'s, traced already), lowered and compiled; its tracing + lowering time,
+        compile time and wait for the lock recorded."""
         t_wait = time.perf_counter()
-        with TRACE_LOCK.ranked(trace_rank(self, name)):
-            t0 = time.perf_counter()
-            traced = trace()
+        if isinstance(trace, Pretraced):
+            t0, traced, before = t_wait, trace.traced, (trace.trace_s, trace.lock_wait_s)
+        else:
+            with TRACE_LOCK.ranked(trace_rank(self, name)):
+                t0 = time.perf_counter()
+                traced = trace()
+            before = (0.0, 0.0)
         lowered = traced.lower()
         t1 = time.perf_counter()
         compiled = lowered.compile(compiler_options(self.args.compiler_options))
-        self.compile_parts_s[name] = {"lower": t1 - t0, "compile": time.perf_counter() - t1,
-                                      "lock_wait": t0 - t_wait}
+        self.compile_parts_s[name] = {"lower": t1 - t0 + before[0], "compile": time.perf_counter() - t1,
+                                      "lock_wait": t0 - t_wait + before[1]}
         return compiled
 
     def trace_job(self):

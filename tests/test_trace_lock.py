@@ -122,3 +122,23 @@ def test_a_waiter_interrupted_leaves_the_queue():
     lock.release()
     later.join(timeout=5)
     assert got == ["interrupted", (2,)] and lock._waiting == []
+
+
+def test_a_stage_traced_already_compiles_without_the_lock(monkeypatch):
+    """``init``, traced once under the lock for the state's shape (``Pretraced``), lowers and
+    compiles while another thread holds the lock; its trace and wait count in its parts."""
+    lock = TraceLock()
+    monkeypatch.setattr(benchmark, "TRACE_LOCK", lock)
+    lowered = types.SimpleNamespace(compile=lambda options: "exe")
+    program = types.SimpleNamespace(run_order=1, args=types.SimpleNamespace(compiler_options="none"),
+                                    compile_parts_s={})
+    lock.acquire((0, 0))
+    done = []
+    t = threading.Thread(target=lambda: done.append(benchmark.Program._timed(
+        program, "init", benchmark.Pretraced(types.SimpleNamespace(lower=lambda: lowered), 2.0, 3.0))))
+    t.start()
+    t.join(timeout=5.0)
+    lock.release()
+    assert done == ["exe"]
+    parts = program.compile_parts_s["init"]
+    assert 2.0 <= parts["lower"] < 2.5 and 3.0 <= parts["lock_wait"] < 3.5 and parts["compile"] >= 0.0
