@@ -703,11 +703,10 @@ class Program:
             t_wait = time.perf_counter()
             with TRACE_LOCK.ranked(trace_rank(self, "shape")):
                 t_trace = time.perf_counter()
-                traced_init = init.trace(self.hp_in, self.keys_in)
-            traced_init = Pretraced(traced_init, time.perf_counter() - t_trace, t_trace - t_wait)
-            shapes = traced_init.traced.out_info
+                traced = init.trace(self.hp_in, self.keys_in)
+            shapes = traced.out_info
             self.state_shape, metrics_shape = shapes[0] if self.expert_row else shapes
-            jobs = {"init": traced_init}
+            jobs = {"init": Pretraced(traced, time.perf_counter() - t_trace, t_trace - t_wait)}
             if self.bc_from:
                 # the source lane taken inside the executable: in the run's thread, one call
                 # (eager slices of every leaf, each a handover of the GIL to the compile
@@ -1214,7 +1213,7 @@ def main(argv=None) -> int:
         # Each env's programs are built (an env's expert row in its first program's init, or
         # a program of its own where no program of the env starts afresh) and submitted to
         # compile while the next env's are built (the first env's tracing starts after its
-        # own build, not after every env's: HalfCheetah's takes 8-9 s), all compiling at once
+        # own build, not after every env's: HalfCheetah's takes 4-9 s), all compiling at once
         # in threads (XLA compiles outside the GIL); each runs as soon as its init is
         # compiled, one at a time, the earliest submitted first among those ready, and waits
         # for the rest of its compile where it needs it (Stages).
