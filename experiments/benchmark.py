@@ -151,6 +151,11 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="where each fit's evaluation runs: apart (its own loop of env steps; "
                         "default) or in-collection (in the next round's collection loop, one env "
                         "step for both: SessionConfig.eval_in_collection; changes no result)")
+    p.add_argument("--finish", default="apart",
+                   help="where a round's evaluation (with --evaluation in-collection, the next "
+                        "round's collection too) is compiled: apart (one executable, finish, for "
+                        "init's and iterate's: Session.halves; default) or inline (in each of the "
+                        "two; changes no result)")
     p.add_argument("--runs", default="in-turn",
                    help="the compiled programs run in-turn (one after another; default) or at-once "
                         "(one thread each; changes no result)")
@@ -272,6 +277,8 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATIONS)}")
     if args.evaluation == "in-collection":
         args.overrides["eval_in_collection"] = True
+    if args.finish not in FINISHES:
+        raise BadInput(f"--finish {args.finish!r}: allowed: {', '.join(FINISHES)}")
     args.envs, args.methods = envs, methods
     args.out = pathlib.Path(args.out or f"results/{args.preset}")
     args.choices, args.applied = load_choices(args)
@@ -421,6 +428,7 @@ BC_SESSIONS = ("auto", "derived", "lane")
 COMPILE_STAGES = ("auto", "at-once", "in-turn")
 RUNS = ("in-turn", "at-once")
 EVALUATIONS = ("apart", "in-collection")
+FINISHES = ("apart", "inline")
 DEFAULTS = ("grid", "table4")
 
 
@@ -435,7 +443,7 @@ DEFAULTS = ("grid", "table4")
 # needed soonest, and among the later programs the stage that takes longest to be ready
 # (``trace_rank``).
 TRACE_LOCK = TraceLock()
-STAGE_ORDER = ("shape", "init", "bc_row", "iterate", "trace")
+STAGE_ORDER = ("shape", "init", "finish", "bc_row", "iterate", "trace")
 
 
 def trace_rank(program, stage: str) -> tuple:
@@ -446,14 +454,15 @@ def trace_rank(program, stage: str) -> tuple:
     program's ``init`` is needed only once the runs before it have ended, but it is the
     longest compile (HalfCheetah's 85-91 s of XLA on a GPU, 2026-12-24): ranked behind every
     stage of the programs that run before it, as it was, HalfCheetah's ``init`` traced last
-    and the run waited for it (BENCHMARKS.md). Tier 2: the later programs' ``bc_row`` and
+    and the run waited for it (BENCHMARKS.md); their ``finish`` (``--finish apart``) with
+    it, which the run needs right after. Tier 2: the later programs' ``bc_row`` and
     ``iterate``. Tier 3: the maps' traces, needed after a program's first round."""
     order, i = getattr(program, "run_order", 0), STAGE_ORDER.index(stage)
     if stage == "trace":
         return (3, order, i)
     if order == 0:
         return (0, order, i)
-    return (1 if stage in ("shape", "init") else 2, order, i)
+    return (1 if stage in ("shape", "init", "finish") else 2, order, i)
 
 
 def xla_flag_names() -> set:
@@ -606,6 +615,52 @@ def jax_fold_iterations(keys, n: int):
     return jax.vmap(lambda i: jax.vmap(lambda k: jax.random.fold_in(k, i))(keys))(jnp.arange(n))
 
 
+class StageJobs:
+    """A program's stages to compile (``submit(name, job)``, in the order a run needs them;
+    a job is a function that traces the stage, or a ``Pretraced``) and their executables
+    (``jobs(name)``). At once (``--compile-stages at-once``), each job starts when submitted,
+    in its own thread (tracing still one at a time, ``TRACE_LOCK``), so the program's last
+    stage is ready sooner; in turn, each is compiled when asked for, so init is ready
+    soonest. A failure reaches the caller when it asks for that stage. ``program._timed``
+    compiles a job."""
+
+    def __init__(self, program, at_once: bool):
+        self.program, self.jobs, self.futures = program, {}, {}
+        self.pool = None
+        if at_once:
+            from experiments.runner import threads
+            # each stage's thread keeps the nice value of the compile thread that starts it
+            self.pool = concurrent.futures.ThreadPoolExecutor(
+                max_workers=len(STAGE_ORDER), thread_name_prefix="stage",
+                initializer=threads.background("rdj-stage", 0))
+
+    def submit(self, name: str, job) -> None:
+        self.jobs[name] = job
+        if self.pool is not None:
+            self.futures[name] = self.pool.submit(self.program._timed, name, job)
+
+    def close(self) -> None:
+        """Nothing more is submitted; the threads finish their compiles."""
+        if self.pool is not None:
+            self.pool.shutdown(wait=False)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.jobs
+
+    def __call__(self, name: str):
+        if self.pool is None:
+            return self.program._timed(name, self.jobs[name])
+        return self.futures[name].result()
+
+
+def same_shapes(a, b) -> bool:
+    """Whether two pytrees of arrays (or ``ShapeDtypeStruct``s) agree in structure, shapes
+    and dtypes."""
+    import jax
+    spec = lambda t: jax.tree.map(lambda x: (tuple(x.shape), str(x.dtype)), t)
+    return jax.tree.structure(a) == jax.tree.structure(b) and spec(a) == spec(b)
+
+
 @dataclasses.dataclass(frozen=True)
 class Pretraced:
     """A stage traced already (``jit(f).trace(...)``), with the seconds its trace took and
@@ -665,6 +720,7 @@ class Program:
         self.compile_s = None
         self.stages = Stages("init", "iterate", "trace")
         self.expert_row = False
+        self.finish = None  # with --finish apart, the executable that completes init and iterate
         self.hp_host = None  # the lanes' hyperparameters as numpy, for the round's messages
 
     @property
@@ -685,28 +741,40 @@ class Program:
     def compile(self) -> "Program":
         """Lower and compile init and step ahead of time, so that compilation is timed on
         its own (the persistent cache makes a repeated run's compile a cache read), in the
-        stages a run needs them (``Stages``): ``init`` (with ``bc_row``, which runs right
-        after it), ``iterate``, then the picture round's ``trace``, which the run replays
-        after that round. ``compile_parts_s`` records each executable's tracing + lowering
-        and compiling."""
+        stages a run needs them (``Stages``): ``init`` (with ``finish`` and ``bc_row``, which
+        run right after it), ``iterate``, then the picture round's ``trace``, which the run
+        replays after that round. With ``--finish apart`` (``over_methods(halves=True)``)
+        ``init`` and ``iterate`` stop after their fit and ``finish`` evaluates both: the
+        round's evaluation (and collection, with ``--evaluation in-collection``) compiled once.
+        ``compile_parts_s`` records each executable's tracing + lowering and compiling."""
         import jax
         t0 = time.perf_counter()
         self.compile_parts_s = {}
+        halves = self.args.finish == "apart"
         try:
-            batched_init, batched_step = over_methods(self.session, self.args.method_axis, self.shared_fit,
-                                                      self.lanes, self.args.fits)
+            batched = over_methods(self.session, self.args.method_axis, self.shared_fit, self.lanes,
+                                   self.args.fits, halves=halves)
+            batched_init = batched[0]
             if self.expert_row:
                 batched_init = with_expert_row(batched_init, self.session, self.cfg.n_iterations)
-            init, step = self.seeds.compile(batched_init, batched_step)
+            init, step, *finish = self.seeds.compile(batched_init, *batched[1:])
+            jobs = StageJobs(self, self.args.compile_stages == "at-once")
             # init traced once, for the state's shape and as its own stage, which so needs
             # the lock no more (it waited there for a later program's trace: 7.5 s on RaceCar)
-            t_wait = time.perf_counter()
-            with TRACE_LOCK.ranked(trace_rank(self, "shape")):
-                t_trace = time.perf_counter()
-                traced = init.trace(self.hp_in, self.keys_in)
-            shapes = traced.out_info
-            self.state_shape, metrics_shape = shapes[0] if self.expert_row else shapes
-            jobs = {"init": Pretraced(traced, time.perf_counter() - t_trace, t_trace - t_wait)}
+            traced = self._pretrace("shape", init, self.hp_in, self.keys_in)
+            jobs.submit("init", traced)
+            shapes = traced.traced.out_info
+            shapes = shapes[0] if self.expert_row else shapes
+            if halves:
+                fitted_state = shapes[0]
+                traced = self._pretrace("finish", finish[0], self.hp_in, *shapes)
+                jobs.submit("finish", traced)
+                shapes = traced.traced.out_info
+                # one finish for init's and iterate's states: the fitted state is the finished one's shape
+                if not same_shapes(shapes[0], fitted_state):
+                    raise AssertionError("finish: the state it returns differs from the fitted state it "
+                                         "takes, so one executable cannot finish both init and iterate")
+            self.state_shape, metrics_shape = shapes
             if self.bc_from:
                 # the source lane taken inside the executable: in the run's thread, one call
                 # (eager slices of every leaf, each a handover of the GIL to the compile
@@ -720,22 +788,24 @@ class Program:
                 bc_row = jax.jit(bc_row)
                 # on several devices the lane's seeds stay sharded: compiled at the first call
                 if self.seeds.mesh is None:
-                    jobs["bc_row"] = lambda: bc_row.trace(self.hp_bc, self.state_shape, metrics_shape)
+                    jobs.submit("bc_row", lambda: bc_row.trace(self.hp_bc, self.state_shape, metrics_shape))
                 else:
                     self.bc_row = bc_row
-            jobs["iterate"] = lambda: step.trace(self.hp_in, self.state_shape)
+            jobs.submit("iterate", lambda: step.trace(self.hp_in, self.state_shape))
             trace_job = self.trace_job()
             if trace_job is not None:
-                jobs["trace"] = trace_job
-            compiled = self._compile_jobs(jobs)
-            self.init = compiled("init")
+                jobs.submit("trace", trace_job)
+            jobs.close()
+            self.init = jobs("init")
+            if halves:
+                self.finish = jobs("finish")
             if "bc_row" in jobs:
-                self.bc_row = compiled("bc_row")
+                self.bc_row = jobs("bc_row")
             self.init_compile_s = time.perf_counter() - t0
             self.stages.done("init")
-            self.step = compiled("iterate")
+            self.step = jobs("iterate")
             self.stages.done("iterate")
-            self.trace = compiled("trace") if trace_job is not None else None
+            self.trace = jobs("trace") if trace_job is not None else None
         except BaseException as e:
             self.stages.fail(e)
             raise
@@ -744,21 +814,19 @@ class Program:
         self.stages.done("trace")
         return self
 
-    def _compile_jobs(self, jobs: dict):
-        """``name -> executable`` of ``jobs`` (``{name: trace}``, in the order a run needs
-        them). In turn (``--compile-stages in-turn``), each is compiled when asked for, so
-        init is ready soonest; at once, all start now, each in its own thread (tracing
-        still one at a time, ``TRACE_LOCK``), so the program's last stage is ready sooner.
-        A failure reaches the caller when it asks for that stage."""
-        if self.args.compile_stages != "at-once" or len(jobs) == 1:
-            return lambda name: self._timed(name, jobs[name])
-        from experiments.runner import threads
-        # each stage's thread keeps the nice value of the compile thread that starts it
-        pool = concurrent.futures.ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="stage",
-                                                     initializer=threads.background("rdj-stage", 0))
-        futures = {name: pool.submit(self._timed, name, trace) for name, trace in jobs.items()}
-        pool.shutdown(wait=False)  # the threads finish their compiles; nothing more is submitted
-        return lambda name: futures[name].result()
+    def round(self, state):
+        """One compiled round: ``iterate``, then ``finish`` where it is apart."""
+        out = self.step(self.hp_in, state)
+        return out if self.finish is None else self.finish(self.hp_in, *out)
+
+    def _pretrace(self, rank: str, jitted, *args) -> "Pretraced":
+        """``jitted`` traced now under ``TRACE_LOCK`` (ranked as ``rank``), for the shapes
+        it gives and as a stage that lowers and compiles without the lock."""
+        t_wait = time.perf_counter()
+        with TRACE_LOCK.ranked(trace_rank(self, rank)):
+            t_trace = time.perf_counter()
+            traced = jitted.trace(*args)
+        return Pretraced(traced, time.perf_counter() - t_trace, t_trace - t_wait)
 
     def _timed(self, name: str, trace):
         """``trace()``'s executable (``jit(f).trace(...)``, under ``TRACE_LOCK``; or a
@@ -885,7 +953,8 @@ class Program:
             if restored is None:
                 waited += self.stages.wait("init")
                 first = self.init(self.hp_in, self.keys_in)
-                (state, m), perf = first if self.expert_row else (first, None)
+                first, perf = first if self.expert_row else (first, None)
+                state, m = first if self.finish is None else self.finish(self.hp_in, *first)
                 if self.expert_row:
                     self.write_expert(perf, t0, waited)
                 if self.bc_from:
@@ -907,7 +976,7 @@ class Program:
                     raise KeyboardInterrupt(f"{self.env_name}: stopped after iteration {i}")
                 if i + 1 == args.picture_iteration:
                     pictures = trace_inputs(self.hp, state, lanes, self.folder)
-                state, m = self.step(self.hp_in, state)
+                state, m = self.round(state)
                 m = jax.device_get(seeds.unpad(m))
                 iterations.append(to_lists_per_method(m, lanes))
                 self.report_round(i + 1, m)
@@ -928,7 +997,8 @@ class Program:
         return {m: out[m] for m in self.methods}
 
 
-def over_methods(session, method_axis: str, shared: bool = False, methods=None, fits: str = "every"):
+def over_methods(session, method_axis: str, shared: bool = False, methods=None, fits: str = "every",
+                 halves: bool = False):
     """``(init, iterate)`` over ``[methods, seeds]``: vmapped over seeds, and over methods
     either vmapped too (``vmap``: one wide frame, every lane running until the slowest lane
     of the round has its T labels) or mapped one method after another (``map``: each
@@ -945,28 +1015,44 @@ def over_methods(session, method_axis: str, shared: bool = False, methods=None, 
 
     ``fits`` (``vmap`` only): ``read`` batches each of a round's fits over the lanes whose
     methods read it (``Session.iterate_rows``, ``methods`` naming the rows), the sessions
-    ``map`` computes; ``every`` fits every policy member and the RND predictor in every lane."""
+    ``map`` computes; ``every`` fits every policy member and the RND predictor in every lane.
+
+    ``halves`` (``--finish apart``): ``(init, iterate, finish)``, ``init`` and ``iterate``
+    cut after their fit (``Session.halves``: each returns ``(state, Fitted)``) and
+    ``finish(hp, state, fitted)`` the evaluation that completes either, over the lanes as
+    ``iterate`` runs them: one executable where ``init`` and ``iterate`` would each hold a
+    copy of the round's evaluation (and with ``--evaluation in-collection`` its collection)."""
     import jax
     import jax.numpy as jnp
+    h = session.halves
+    one = h if halves else session
     over_seeds = lambda f: jax.vmap(f, in_axes=(None, 0))
-    init, iterate = over_seeds(session.init), over_seeds(session.iterate)
-    shared_init = over_seeds(lambda hp, key: session.init_lanes(hp, key, method_axis))
+    init, iterate = over_seeds(one.init), over_seeds(one.iterate)
+    shared_init = over_seeds(lambda hp, key: one.init_lanes(hp, key, method_axis))
+    finish_seeds = jax.vmap(h.finish, in_axes=(None, 0, 0))
 
     def init_shared(hp, keys):  # [seeds, methods] -> [methods, seeds]
         return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), shared_init(hp, keys))
     init_shared.__name__ = "init"
+
+    def named(init_f, iterate_f, finish_f):
+        init_f.__name__, iterate_f.__name__, finish_f.__name__ = "init", "iterate", "finish"  # the modules' names
+        return (init_f, iterate_f, finish_f) if halves else (init_f, iterate_f)
     if method_axis == "vmap":
         if fits not in FITS:
             raise ValueError(f"fits {fits!r}: allowed: {', '.join(FITS)}")
+        init_v = init_shared if shared else jax.vmap(init, in_axes=(0, None))
         if fits == "read":
             if methods is None:
                 raise ValueError("fits 'read' needs methods, the method of each row of hp")
 
             def iterate_read(hp, state):  # hp [methods], state [methods, seeds]
-                return jax.vmap(lambda s: session.iterate_rows(hp, s, methods), in_axes=1, out_axes=1)(state)
-            iterate_read.__name__ = "iterate"
-            return (init_shared if shared else jax.vmap(init, in_axes=(0, None))), iterate_read
-        return (init_shared if shared else jax.vmap(init, in_axes=(0, None))), jax.vmap(iterate, in_axes=(0, 0))
+                return jax.vmap(lambda s: one.iterate_rows(hp, s, methods), in_axes=1, out_axes=1)(state)
+
+            def finish_read(hp, state, fitted):  # as iterate_rows finishes its rows, seeds outside
+                return jax.vmap(lambda s, f: jax.vmap(h.finish)(hp, s, f), in_axes=1, out_axes=1)(state, fitted)
+            return named(init_v, iterate_read, finish_read)
+        return named(init_v, jax.vmap(iterate, in_axes=(0, 0)), jax.vmap(finish_seeds, in_axes=(0, 0, 0)))
 
     def init_lanes(hp, keys):
         if shared:
@@ -975,8 +1061,10 @@ def over_methods(session, method_axis: str, shared: bool = False, methods=None, 
 
     def iterate_lanes(hp, state):
         return jax.lax.map(lambda a: iterate(*a), (hp, state))
-    init_lanes.__name__, iterate_lanes.__name__ = "init", "iterate"  # the modules' names
-    return init_lanes, iterate_lanes
+
+    def finish_lanes(hp, state, fitted):
+        return jax.lax.map(lambda a: finish_seeds(*a), (hp, state, fitted))
+    return named(init_lanes, iterate_lanes, finish_lanes)
 
 
 def program_lanes(env_name: str, methods, args):
@@ -1032,13 +1120,17 @@ class SeedAxis:
         n = len(jax.devices()) if n_devices is None else n_devices
         self.mesh = sharding.make_mesh(n) if n > 1 else None
 
-    def compile(self, batched_init, batched_step):
+    def compile(self, batched_init, batched_step, *batched_finish):
+        """The jitted (or sharded) ``init``, ``iterate`` and, when given, ``finish``
+        (``over_methods(halves=True)``); the state is donated to ``iterate`` and ``finish``."""
         import jax
         if self.mesh is None:
-            return jax.jit(batched_init), jax.jit(batched_step, donate_argnums=(1,))
+            return (jax.jit(batched_init), jax.jit(batched_step, donate_argnums=(1,)),
+                    *(jax.jit(f, donate_argnums=(1,)) for f in batched_finish))
         sb = self.sh.shard_batched
         return (sb(batched_init, self.mesh, in_axes=(None, 0), out_axes=1),
-                sb(batched_step, self.mesh, in_axes=(None, 1), out_axes=1, donate_argnums=(1,)))
+                sb(batched_step, self.mesh, in_axes=(None, 1), out_axes=1, donate_argnums=(1,)),
+                *(sb(f, self.mesh, in_axes=(None, 1, 1), out_axes=1, donate_argnums=(1,)) for f in batched_finish))
 
     def place_hp(self, hp):
         return hp if self.mesh is None else self.sh.replicate(hp, self.mesh)
@@ -1281,6 +1373,7 @@ def main(argv=None) -> int:
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
                "compile_workers": workers, "compile_nice": nice,
                "switch_interval_s": switch_s, "compile_stages": args.compile_stages, "runs": args.runs,
+               "finish": args.finish,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,

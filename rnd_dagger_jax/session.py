@@ -13,7 +13,12 @@
 * ``evaluate_expert(key)``: the expert-only reference row;
 * ``bc_row(hp, s0, m0)``: BC's whole session from another method's initial state;
 * ``init_lanes(hps, key, over)``: ``init`` of several methods' lanes of one seed, their D0
-  and first fit computed once.
+  and first fit computed once;
+* ``halves``: ``init``, ``iterate``, ``init_lanes`` and ``iterate_rows`` cut after their fit
+  (``RoundHalves``): each returns ``(state, Fitted)``, and ``finish(hp, state, fitted)`` is
+  the evaluation (with ``cfg.eval_in_collection``, the next round's collection) that
+  completes them. A program can so compile the evaluation once for both ``init`` and
+  ``iterate``, where each otherwise holds a copy of it.
 
 Every function is jittable and vmappable: seeds are ``vmap`` over keys, a grid is ``vmap``
 over ``HyperParams``; ``run_seeds`` does both with a host loop that can checkpoint.
@@ -105,6 +110,31 @@ def iteration_metrics(s, perf, r: RoundStats, bc_loss, rnd_loss) -> IterationMet
     )
 
 
+@struct.dataclass
+class Fitted:
+    """What ``finish`` reads besides the state, once a fit has run: the round that was
+    fitted (D0's for iteration 0), the fit's losses and the evaluation's key."""
+
+    round: RoundStats
+    bc_loss: jax.Array
+    rnd_loss: jax.Array
+    k_eval: jax.Array
+
+
+class RoundHalves(NamedTuple):
+    """``Session``'s functions cut after their fit: ``init(hp, key)``, ``iterate(hp, s)``,
+    ``init_lanes(hps, key, over)`` and ``iterate_rows(hps, s, methods)`` return ``(state,
+    Fitted)``; ``finish(hp, s, fitted) -> (state, metrics)`` completes one lane (vmap or map
+    it for lanes). ``Session.init(hp, key)`` is ``finish(hp, *init(hp, key))``, and so for
+    the others: the same values, as the session computes them itself."""
+
+    init: Callable
+    iterate: Callable
+    finish: Callable
+    init_lanes: Callable
+    iterate_rows: Callable
+
+
 class LearnerParts(NamedTuple):
     """What a learner is before any data: what ``learn`` fits (fields of ``SessionState``)."""
 
@@ -138,6 +168,7 @@ class Session(NamedTuple):
     init_lanes: Callable  # (hps [M], key, over) -> init of M lanes of one seed, D0 and first fit shared
     fit_parts: Callable  # (hp, state, key, first=False) -> FitParts: learn's fits, unrun (profiling)
     iterate_rows: Callable  # (hps [M], state [M], methods) -> iterate of M lanes, each fit over its readers
+    halves: RoundHalves  # the functions above cut after their fit, and the evaluation that ends them
 
 
 def validate(cfg: SessionConfig, hp: Optional[HyperParams], env, expert) -> int:
@@ -384,14 +415,37 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         return s.replace(buffer=buf, counters=counters, carry=s.carry.replace(episode=carry.episode),
                          collected=r), m
 
-    def evaluated_first(hp: HyperParams, learned, d0_round, k_eval):
+    def finish(hp: HyperParams, s, f: Fitted):
+        """A fitted state evaluated (``evaluated``), its metrics those of ``f``'s round."""
+        return evaluated(hp, s, f.k_eval, lambda s, perf: iteration_metrics(s, perf, f.round, f.bc_loss, f.rnd_loss))
+
+    def first_fitted(learned, d0_round, k_eval):
+        """The state after the fit on D0 and its ``Fitted``. With ``in_collection`` the
+        state holds a (zero) collected round already, as every later fitted state does, so
+        that one ``finish`` serves both."""
         s, bc_loss, rnd_loss = learned
-        return evaluated(hp, s, k_eval, lambda s, perf: iteration_metrics(
-            s, perf, d0_round.of_initial_dataset(), bc_loss, rnd_loss))
+        if in_collection:
+            s = s.replace(collected=RoundStats.zeros())
+        return s, Fitted(d0_round.of_initial_dataset(), bc_loss, rnd_loss, k_eval)
+
+    def init_fitted(hp: HyperParams, key: jax.Array):
+        s, d0_round, k_learn, k_eval = initial_dataset(hp, key)
+        return first_fitted(learn(hp, s, k_learn, first=True), d0_round, k_eval)
 
     def init(hp: HyperParams, key: jax.Array):
-        s, d0_round, k_learn, k_eval = initial_dataset(hp, key)
-        return evaluated_first(hp, learn(hp, s, k_learn, first=True), d0_round, k_eval)
+        return finish(hp, *init_fitted(hp, key))
+
+    def over_lanes(f, over: str):
+        """``f(hp, *rest)`` of one lane, over lanes (a leading ``[M]`` axis) by ``vmap`` or
+        ``map`` (``lax.map``)."""
+        return jax.vmap(f) if over == "vmap" else lambda *a: jax.lax.map(lambda x: f(*x), a)
+
+    def init_lanes_fitted(hps: HyperParams, key: jax.Array, over: str = "vmap"):
+        """``init_lanes`` cut after the fit: ``(state [M], Fitted [M])``."""
+        hp0 = jax.tree.map(lambda x: x[0], hps)
+        s, d0_round, k_learn, k_eval = initial_dataset(hp0, key)
+        fit_out = fit(hp0, s, k_learn, True, True, trains_rnd)
+        return over_lanes(lambda hp: first_fitted(fitted(hp, s, kept(hp, s, fit_out)), d0_round, k_eval), over)(hps)
 
     def init_lanes(hps: HyperParams, key: jax.Array, over: str = "vmap"):
         """``init`` of several lanes of one seed (``hps`` with a leading ``[M]`` axis; every
@@ -401,11 +455,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         it, then sets its thresholds and is evaluated, ``over`` the lanes by ``vmap`` or
         ``map`` (``lax.map``). Equal to ``vmap(init, (0, None))`` on every field (the fitted
         parameters to float32 rounding: the fit's batch differs)."""
-        hp0 = jax.tree.map(lambda x: x[0], hps)
-        s, d0_round, k_learn, k_eval = initial_dataset(hp0, key)
-        fit_out = fit(hp0, s, k_learn, True, True, trains_rnd)
-        lane = lambda hp: evaluated_first(hp, fitted(hp, s, kept(hp, s, fit_out)), d0_round, k_eval)
-        return jax.vmap(lane)(hps) if over == "vmap" else jax.lax.map(lane, hps)
+        return over_lanes(finish, over)(hps, *init_lanes_fitted(hps, key, over))
 
     def begin_round(hp: HyperParams, s: SessionState):
         """``iterate`` up to its fit: the round's T labels aggregated into D (collected now,
@@ -429,14 +479,14 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
                 s = s.replace(buffer=buf, counters=counters)
         return s, r, carry, (k_learn, k_eval, k_next)
 
-    def end_round(hp: HyperParams, s: SessionState, r, carry, keys, bc_loss, rnd_loss):
-        """``iterate`` after its fit: the next round's fresh resets, the evaluation."""
+    def end_fit(s: SessionState, r, carry, keys, bc_loss, rnd_loss):
+        """``iterate`` after its fit, up to the evaluation: the next round's fresh resets,
+        the iteration counted. Returns ``(state, Fitted)``."""
         if carry is not None:  # the next round starts from fresh resets; episode ids keep growing
             s = s.replace(carry=ro.init_carry(keys[2], first_episode=jnp.max(carry.episode) + 1))
-        s = s.replace(iteration=s.iteration + 1)
-        return evaluated(hp, s, keys[1], lambda s, perf: iteration_metrics(s, perf, r, bc_loss, rnd_loss))
+        return s.replace(iteration=s.iteration + 1), Fitted(r, bc_loss, rnd_loss, keys[1])
 
-    def iterate(hp: HyperParams, s: SessionState):
+    def iterate_fitted(hp: HyperParams, s: SessionState):
         s, r, carry, keys = begin_round(hp, s)
         bc_loss = rnd_loss = jnp.zeros((), jnp.float32)
         if carry is not None:
@@ -450,7 +500,10 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
             else:
                 learned, bc_loss, rnd_loss = learn(hp, s, keys[0])
                 s = select_tree(collects, learned, s)
-        return end_round(hp, s, r, carry, keys, bc_loss, rnd_loss)
+        return end_fit(s, r, carry, keys, bc_loss, rnd_loss)
+
+    def iterate(hp: HyperParams, s: SessionState):
+        return finish(hp, *iterate_fitted(hp, s))
 
     def iterate_rows(hps: HyperParams, s: SessionState, methods):
         """``iterate`` of one seed's lanes of ``methods`` (static names, row i of
@@ -461,6 +514,10 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         ``iterate`` with ``method_branches`` mapped over the rows (to float32 rounding: the
         fits' batches differ), where a vmapped ``iterate`` fits every member and the
         predictor in every lane."""
+        return jax.vmap(finish)(hps, *iterate_rows_fitted(hps, s, methods))
+
+    def iterate_rows_fitted(hps: HyperParams, s: SessionState, methods):
+        """``iterate_rows`` cut after the fits: ``(state [M], Fitted [M])``."""
         if method != ANY:
             raise ValueError(f"iterate_rows: the session's method is {method!r}; allowed: {ANY!r}")
         unknown = [m for m in methods if m not in gates.METHOD_PROPERTIES]
@@ -504,8 +561,7 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         keep = np.asarray([i in refit for i in range(len(methods))])
         s = jax.tree.map(lambda a, b: jnp.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), learned, s)
         zero = jnp.zeros_like(rnd_loss)
-        return jax.vmap(end_round)(hps, s, r, carry, keys, jnp.where(keep, bc_mean, zero),
-                                   jnp.where(keep, rnd_loss, zero))
+        return jax.vmap(end_fit)(s, r, carry, keys, jnp.where(keep, bc_mean, zero), jnp.where(keep, rnd_loss, zero))
 
     def run(hp: HyperParams, key: jax.Array):
         s, m0 = init(hp, key)
@@ -550,7 +606,8 @@ def make_session(env, expert: Callable, cfg: SessionConfig, hp: Optional[HyperPa
         return ro.trace(method, hp, learner_of(s), beta, s.carry, n_chunks)
 
     return Session(cfg, init, iterate, run, evaluate_expert, trace, ro, bc_row, learn, new_learner,
-                   init_lanes, fit_parts, iterate_rows)
+                   init_lanes, fit_parts, iterate_rows,
+                   RoundHalves(init_fitted, iterate_fitted, finish, init_lanes_fitted, iterate_rows_fitted))
 
 
 SHARED_FIT_FIELDS = ("bc_lr", "rnd_lr", "hindsight_prob")

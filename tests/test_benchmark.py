@@ -100,7 +100,7 @@ def test_bc_runs_as_a_lane_on_the_cpu(finished):
     assert bc["iterations"][0]["dataset_size"] == rnd["iterations"][0]["dataset_size"]
     assert all(it["dataset_size"] == bc["iterations"][0]["dataset_size"] for it in bc["iterations"])
     assert [p.name for p in (finished / "pointreach").glob("checkpoint_*")] == ["checkpoint_bc+rnd_dagger"]
-    assert sorted(rnd["compile_parts_s"]) == ["init", "iterate", "trace"]
+    assert sorted(rnd["compile_parts_s"]) == ["finish", "init", "iterate", "trace"]
 
 
 def test_a_program_runs_its_init_while_its_iterate_compiles(finished):
@@ -368,6 +368,7 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--compile-stages", "both"], "--compile-stages 'both': allowed: auto, at-once, in-turn"),
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
     (["--evaluation", "later"], "--evaluation 'later': allowed: apart, in-collection"),
+    (["--finish", "later"], "--finish 'later': allowed: apart, inline"),
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
     (["--compile-nice", "20"], "--compile-nice 20: allowed values are integers 0-19"),
     (["--compile-nice", "-1"], "--compile-nice -1: allowed values are integers 0-19"),
@@ -441,7 +442,7 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     # vmap (each fit over the lanes that read it, --fits read: Session.iterate_rows): the same sessions, counts
     # exactly, the thresholds each method reads to float32 rounding; and BC's session, a
     # lane there (skipping the refits), is derived here (``--bc-session auto``): the same;
-    # its four stages (init, bc_row, iterate, trace) compiled at once, as on an accelerator
+    # its five stages (init, finish, bc_row, iterate, trace) compiled at once, as on an accelerator
     vmapped = tmp_path / "vmap"
     assert benchmark.main(argv + ["--out", str(vmapped), "--programs", "per-env", "--method-axis", "vmap",
                                   "--compile-stages", "at-once"]) == 0
@@ -465,10 +466,37 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     chi = lambda out: np.array([it["thresholds"]["chi"] for it in load(out, "rnd_dagger")["iterations"]])
     assert (chi(per_env) < 1e-12).all() and (chi(vmapped) > 1e-4).all()
     parts = load(vmapped, "rnd_dagger")["compile_parts_s"]
-    assert sorted(parts) == ["bc_row", "init", "iterate", "trace"]
+    assert sorted(parts) == ["bc_row", "finish", "init", "iterate", "trace"]
     assert all(v["lower"] > 0 and v["compile"] > 0 and v["lock_wait"] >= 0 for v in parts.values())
     # compiled at once, each stage within the program's compile (their sum may exceed it)
     assert max(v["lower"] + v["compile"] for v in parts.values()) <= load(vmapped, "rnd_dagger")["compile_time_s"]
+
+
+@pytest.mark.parametrize("layout", [[], ["--method-axis", "vmap", "--evaluation", "in-collection",
+                                           "--compile-stages", "at-once"]], ids=["cpu", "accelerator"])
+def test_finish_apart_computes_the_sessions_of_finish_inline(finished, tmp_path, layout):
+    """``--finish apart`` (the default: ``init`` and ``iterate`` stop after their fit and one
+    executable, ``finish``, evaluates both; with ``--evaluation in-collection`` it collects
+    the next round too) gives the sessions of ``--finish inline`` (each holds its own copy),
+    in the CPU's layout (methods mapped, evaluation apart) and the accelerator's (methods
+    vmapped, the evaluation in the collection): every count and task performance exactly,
+    the thresholds to float32 rounding (XLA fuses their means with other code in each
+    layout: RND-DAgger's first lambda differed in its last bit on one seed)."""
+    apart = finished
+    if layout:
+        apart = tmp_path / "apart"
+        assert run(apart, *layout) == 0
+    inline = tmp_path / "inline"
+    assert run(inline, *layout, "--finish", "inline") == 0
+    summary = lambda out: json.loads((out / "summary.json").read_text())
+    assert (summary(apart)["finish"], summary(inline)["finish"]) == ("apart", "inline")
+    assert "finish" in load(apart, "rnd_dagger")["compile_parts_s"]
+    assert "finish" not in load(inline, "rnd_dagger")["compile_parts_s"]
+    for method in ("expert", "bc", "rnd_dagger"):
+        for a, b in zip(load(apart, method)["iterations"], load(inline, method)["iterations"], strict=True):
+            assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
+            for k, v in a.get("thresholds", {}).items():
+                np.testing.assert_allclose(b["thresholds"][k], v, rtol=1e-6)
 
 
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
@@ -509,7 +537,7 @@ def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once()
 
 @pytest.mark.parametrize("mode", ["at-once", "in-turn"])
 def test_compile_stages_at_once_overlap_and_in_turn_wait_to_be_asked(mode):
-    """``Program._compile_jobs``: at once, every stage's compile starts at the call and a
+    """``StageJobs``: at once, every stage's compile starts when it is submitted and a
     failed one raises only where its stage is asked for; in turn, a stage compiles when
     asked, so init is ready first."""
     import threading
@@ -527,9 +555,11 @@ def test_compile_stages_at_once_overlap_and_in_turn_wait_to_be_asked(mode):
     def broken():
         raise RuntimeError("iterate: out of memory")
 
-    fake = types.SimpleNamespace(args=types.SimpleNamespace(compile_stages=mode), _timed=timed)
-    compiled = benchmark.Program._compile_jobs(fake, {"init": lambda: "init exe", "iterate": broken,
-                                                      "trace": lambda: "trace exe"})
+    compiled = benchmark.StageJobs(types.SimpleNamespace(_timed=timed), at_once=mode == "at-once")
+    for name, job in {"init": lambda: "init exe", "iterate": broken, "trace": lambda: "trace exe"}.items():
+        compiled.submit(name, job)
+    compiled.close()
+    assert "iterate" in compiled and "bc_row" not in compiled
     time.sleep(0.1)
     assert sorted(started) == (["init", "iterate", "trace"] if mode == "at-once" else [])
     t0 = time.perf_counter()
@@ -765,7 +795,7 @@ def test_compiler_options_per_backend_and_choice(monkeypatch):
 
 def test_module_hashes_are_the_same_in_threads(capsys):
     """``experiments.tools.module_hashes``: every executable of the programs (BC's derived row,
-    init with the expert row, iterate, the map's trace), hashed without compiling; again in 2 threads
+    init with the expert row, finish, iterate, the map's trace), hashed without compiling; again in 2 threads
     (in this process, whose jaxpr caches the first call filled), the same lines; bad input
     exits 2; ``Lowered.compile`` is given back afterwards."""
     import jax.stages
@@ -777,7 +807,7 @@ def test_module_hashes_are_the_same_in_threads(capsys):
         assert module_hashes.main(argv + ["--workers", workers]) == 0
         outputs.append(capsys.readouterr().out.split("\n"))
     names = [line.split()[0] for line in outputs[0] if line]
-    assert names == ["jit_bc_row", "jit_init", "jit_iterate", "jit_trace"]  # no expert program
+    assert names == ["jit_bc_row", "jit_finish", "jit_init", "jit_iterate", "jit_trace"]  # no expert program
     assert outputs[0] == outputs[1]
     assert module_hashes.main(["--seeds", "0"]) == 2
     assert "--seeds 0: allowed values are integers >= 1" in capsys.readouterr().err

@@ -3,7 +3,7 @@ map's trace, BC's derived row), traced + lowered and compiled, timed apart.
 
     python -m experiments.tools.compile_times [--envs maze] [--methods ...] [--preset paper]
         [--programs split|per-env] [--compiler-options default|deterministic|none]
-        [--compile-workers N] [--run] [--json PATH] [--without evaluation|env-step|resets|physics|bc-fit|rnd-fit]
+        [--compile-workers N] [--run] [--json PATH] [--without evaluation|collection|env-step|resets|physics|bc-fit|rnd-fit]
 
 The arguments are the benchmark's (``experiments.benchmark``); the programs are the ones
 it would build. Without ``--compile-workers`` they compile one after another, so each time
@@ -15,7 +15,8 @@ process per setting; ``experiments/device/compile_flags.sh`` on a GPU). Nothing 
 seconds), so that an option's cost at run time is measured with its saving at compile time.
 ``--without evaluation`` compiles the same programs with the policy evaluation
 (``Rollout.evaluate_counted``: its episodes' loop of env steps) replaced by a constant;
-``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
+``--without collection`` with a round's collection (``Rollout.collect_round``, the
+evaluation with it under ``--evaluation in-collection``) returning its input; ``--without env-step`` with the env's step (``Rollout.step_batch``, MJX's physics on
 HalfCheetah) replaced by a cheap function of the action (resets stay); ``--without resets``
 the resets (``Rollout.reset_batch``: copies of one state computed before tracing, so no
 reset is compiled into the program); ``--without physics`` both; ``--without bc-fit``
@@ -77,6 +78,14 @@ def _no_env_step(self, state, action):
     return state.replace(obs=state.obs + 1e-3 * jnp.mean(action, axis=-1, keepdims=True))
 
 
+def _no_collection(self, method, hp, learner, beta, carry, buf, counters, quota, step_cap, evaluation=None,
+                   max_quota=None):
+    import jax.numpy as jnp
+    from rnd_dagger_jax.rollout import RoundStats
+    out = (carry, buf, counters, RoundStats.zeros())
+    return out if evaluation is None else out + ((jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)),)
+
+
 def _constant_resets(self, key, n):
     import jax
     import jax.numpy as jnp
@@ -110,6 +119,7 @@ def _module(name):
 # --without NAME: what is replaced (its owner, attributes) and by what
 STUBS = {"evaluation": (_rollout, "evaluate_counted", _no_evaluation),
          "env-step": (_rollout, "step_batch", _no_env_step),
+         "collection": (_rollout, "collect_round", _no_collection),
          "resets": (_rollout, "reset_batch", _constant_resets),
          "physics": (_rollout, ("step_batch", "reset_batch"), (_no_env_step, _constant_resets)),
          "bc-fit": (_module("bc"), "train", _no_bc_fit),
@@ -166,7 +176,8 @@ def measure(argv, run_them: bool, without) -> int:
 
 
 def timed_rounds(p) -> dict:
-    """Wall and process CPU seconds of one ``init`` and one ``iterate`` of program ``p``."""
+    """Wall and process CPU seconds of one ``init`` (and ``finish``, where it is apart) and
+    one round (``iterate``, and ``finish`` where it is apart) of program ``p``."""
     import jax
     out = {}
 
@@ -176,8 +187,10 @@ def timed_rounds(p) -> dict:
         out[name] = {"wall": time.perf_counter() - t, "cpu": time.process_time() - c}
         return res
 
-    state, _ = timed("init", p.init, p.hp_in, p.keys_in)
-    timed("iterate", p.step, p.hp_in, state)
+    first = timed("init", p.init, p.hp_in, p.keys_in)
+    first = first[0] if p.expert_row else first
+    state, _ = first if p.finish is None else timed("finish", p.finish, p.hp_in, *first)
+    timed("iterate", p.round, state)  # with --finish apart, iterate then finish
     return out
 
 
