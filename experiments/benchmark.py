@@ -7,7 +7,7 @@
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-nice N] [--switch-interval S] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
-        [--wave-width auto|N] [--evaluation apart|in-collection] [--runs in-turn|at-once]
+        [--wave-width auto|N] [--evaluation apart|in-collection] [--finish apart|inline] [--runs in-turn|at-once]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -54,6 +54,10 @@ evaluations) or as a lane of the program (``lane``: nothing more to compile; wit
 ``--evaluation in-collection`` steps each fit's evaluation in the next round's collection
 loop (``SessionConfig.eval_in_collection``: one batch of env steps for both); ``apart`` (the
 default) gives it a loop of its own. Both give the same sessions (to float rounding).
+``--finish apart`` (the default) stops ``init`` and ``iterate`` after their fit and compiles
+the round's evaluation (with ``in-collection``, the next round's collection too) once, as
+``finish``, run after either (``Session.halves``); ``inline`` keeps a copy in each. Both
+give the same sessions (the thresholds to float32 rounding).
 ``--runs`` runs the compiled programs one after another (``in-turn``, the default: each once
 its init is compiled, the earliest built first among those ready) or all at once, one
 thread each, each starting once its init is compiled (``at-once``: on a device that ran two
