@@ -453,19 +453,20 @@ STAGE_ORDER = ("shape", "init", "finish", "bc_row", "iterate", "trace")
 def trace_rank(program, stage: str) -> tuple:
     """``TRACE_LOCK``'s rank of a program's stage, lowest first: (tier, the program's place
     in the run order (``run_order``, set before it compiles; 0 if unset), the stage's place
-    in ``STAGE_ORDER``). Tier 0: the first program's stages but its map's trace (it runs as
-    soon as they are ready). Tier 1: every later program's ``shape`` and ``init``: a later
+    in ``STAGE_ORDER``). Tier 0: every stage of the first program, its map's trace too: the
+    run reaches its picture round within seconds and waits there for the trace (ranked
+    behind every later program's stages, RaceCar's run waited 62 s for it on one H100,
+    2026-12-24). Tier 1: every later program's ``shape``, ``init`` and ``finish``: a later
     program's ``init`` is needed only once the runs before it have ended, but it is the
     longest compile (HalfCheetah's 85-91 s of XLA on a GPU, 2026-12-24): ranked behind every
     stage of the programs that run before it, as it was, HalfCheetah's ``init`` traced last
-    and the run waited for it (BENCHMARKS.md); their ``finish`` (``--finish apart``) with
-    it, which the run needs right after. Tier 2: the later programs' ``bc_row`` and
-    ``iterate``. Tier 3: the maps' traces, needed after a program's first round."""
+    and the run waited for it (BENCHMARKS.md). Tier 2: the later programs' ``bc_row`` and
+    ``iterate``. Tier 3: the later programs' maps' traces, needed after their first round."""
     order, i = getattr(program, "run_order", 0), STAGE_ORDER.index(stage)
-    if stage == "trace":
-        return (3, order, i)
     if order == 0:
         return (0, order, i)
+    if stage == "trace":
+        return (3, order, i)
     return (1 if stage in ("shape", "init", "finish") else 2, order, i)
 
 

@@ -59,9 +59,9 @@ def test_one_holder_at_a_time_and_a_release_unheld_is_an_error():
 
 def test_the_benchmark_traces_stages_in_the_order_the_programs_run(monkeypatch):
     """``Program._timed`` holds ``TRACE_LOCK`` at ``trace_rank``: with the lock busy, the
-    stages that queue up trace in tiers (the first program's, then the later programs'
-    inits, then their other stages, then the maps' traces), by program (``run_order``) and
-    stage within a tier, whatever order their threads came in."""
+    stages that queue up trace in tiers (the first program's, its map's too, then the later
+    programs' inits, then their other stages, then their maps' traces), by program
+    (``run_order``) and stage within a tier, whatever order their threads came in."""
     lock = TraceLock()
     monkeypatch.setattr(benchmark, "TRACE_LOCK", lock)
     traced = []
@@ -86,10 +86,12 @@ def test_the_benchmark_traces_stages_in_the_order_the_programs_run(monkeypatch):
     lock.release()
     for t in threads:
         t.join()
-    assert traced == [(0, "init"), (0, "bc_row"), (0, "iterate"), (1, "init"), (2, "init"),
-                      (1, "iterate"), (2, "bc_row"), (0, "trace"), (1, "trace")]
+    assert traced == [(0, "init"), (0, "bc_row"), (0, "iterate"), (0, "trace"), (1, "init"), (2, "init"),
+                      (1, "iterate"), (2, "bc_row"), (1, "trace")]
     assert benchmark.trace_rank(types.SimpleNamespace(), "shape") == (0, 0, 0)
     assert benchmark.trace_rank(types.SimpleNamespace(run_order=2), "shape") == (1, 2, 0)
+    assert benchmark.trace_rank(types.SimpleNamespace(run_order=1), "finish") == (1, 1, 2)
+    assert benchmark.trace_rank(types.SimpleNamespace(run_order=0), "trace") == (0, 0, 5)
 
 
 def test_a_waiter_interrupted_leaves_the_queue():
