@@ -155,6 +155,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                    help="where each fit's evaluation runs: apart (its own loop of env steps; "
                         "default) or in-collection (in the next round's collection loop, one env "
                         "step for both: SessionConfig.eval_in_collection; changes no result)")
+    p.add_argument("--compile-in", default="threads",
+                   help="where the programs compile: threads (of this process; default) or "
+                        "processes (one spawned process per program, each with its own GIL, the "
+                        "executables sent back serialized; one device only)")
     p.add_argument("--finish", default="apart",
                    help="where a round's evaluation (with --evaluation in-collection, the next "
                         "round's collection too) is compiled: apart (one executable, finish, for "
@@ -283,6 +287,9 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         args.overrides["eval_in_collection"] = True
     if args.finish not in FINISHES:
         raise BadInput(f"--finish {args.finish!r}: allowed: {', '.join(FINISHES)}")
+    if args.compile_in not in COMPILE_IN:
+        raise BadInput(f"--compile-in {args.compile_in!r}: allowed: {', '.join(COMPILE_IN)}")
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what a compile process parses again
     args.envs, args.methods = envs, methods
     args.out = pathlib.Path(args.out or f"results/{args.preset}")
     args.choices, args.applied = load_choices(args)
@@ -433,6 +440,7 @@ COMPILE_STAGES = ("auto", "at-once", "in-turn")
 RUNS = ("in-turn", "at-once")
 EVALUATIONS = ("apart", "in-collection")
 FINISHES = ("apart", "inline")
+COMPILE_IN = ("threads", "processes")
 DEFAULTS = ("grid", "table4")
 
 
@@ -689,6 +697,9 @@ class Program:
         from rnd_dagger_jax.session import shares_first_fit
 
         self.env_name, self.methods, self.args = env_name, methods, args
+        self.group = list(methods)  # as built (add_expert_row prepends the expert's row)
+        self.on_stage = None  # (name, executable or the state's shape) as each is ready: compile_process
+        self.process_build_s = None  # with --compile-in processes: the process's start and build
         self.lead = next((m for m in methods if m != "bc"), methods[0])  # its times are the program's
         self.finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
         self.done = all(f.exists() for f in self.finals.values())
@@ -751,7 +762,11 @@ class Program:
         replays after that round. With ``--finish apart`` (``over_methods(halves=True)``)
         ``init`` and ``iterate`` stop after their fit and ``finish`` evaluates both: the
         round's evaluation (and collection, with ``--evaluation in-collection``) compiled once.
-        ``compile_parts_s`` records each executable's tracing + lowering and compiling."""
+        ``compile_parts_s`` records each executable's tracing + lowering and compiling.
+        With ``--compile-in processes`` all this runs in a process of its own
+        (``_compile_in_process``)."""
+        if self.args.compile_in == "processes" and self.on_stage is None:
+            return self._compile_in_process()
         import jax
         t0 = time.perf_counter()
         self.compile_parts_s = {}
@@ -780,6 +795,7 @@ class Program:
                     raise AssertionError("finish: the state it returns differs from the fitted state it "
                                          "takes, so one executable cannot finish both init and iterate")
             self.state_shape, metrics_shape = shapes
+            self._ready("shape", self.state_shape)
             if self.bc_from:
                 # the source lane taken inside the executable: in the run's thread, one call
                 # (eager slices of every leaf, each a handover of the GIL to the compile
@@ -801,19 +817,86 @@ class Program:
             if trace_job is not None:
                 jobs.submit("trace", trace_job)
             jobs.close()
-            self.init = jobs("init")
+            self.init = self._ready("init", jobs("init"))
             if halves:
-                self.finish = jobs("finish")
+                self.finish = self._ready("finish", jobs("finish"))
             if "bc_row" in jobs:
-                self.bc_row = jobs("bc_row")
+                self.bc_row = self._ready("bc_row", jobs("bc_row"))
             self.init_compile_s = time.perf_counter() - t0
             self.stages.done("init")
-            self.step = jobs("iterate")
+            self.step = self._ready("iterate", jobs("iterate"))
             self.stages.done("iterate")
-            self.trace = jobs("trace") if trace_job is not None else None
+            self.trace = self._ready("trace", jobs("trace")) if trace_job is not None else None
         except BaseException as e:
             self.stages.fail(e)
             raise
+        self.compiled_at = time.perf_counter()
+        self.compile_s = self.compiled_at - t0
+        self.stages.done("trace")
+        return self
+
+    def _ready(self, name: str, value):
+        """``value`` (a stage's executable, or the state's shape for ``shape``), handed to
+        ``on_stage`` where a compile process sends it on."""
+        if self.on_stage is not None:
+            self.on_stage(name, value)
+        return value
+
+    # a stage's executable from a compile process, and the attribute it goes in
+    STAGE_ATTRIBUTES = {"init": "init", "finish": "finish", "bc_row": "bc_row", "iterate": "step", "trace": "trace"}
+
+    def _compile_in_process(self) -> "Program":
+        """``compile`` in a spawned process (``experiments.runner.compile_process``): its
+        stages' executables arrive as they are ready and are loaded here, and the program's
+        ``Stages`` are set as the process sets its own, so that the run starts on ``init``
+        as it does with threads. Its record (``compile_parts_s``) is the process's;
+        ``process_build_s`` is the process's start and build before it compiled."""
+        import multiprocessing
+        import queue as queue_lib
+        from experiments.runner import compile_process
+        t0 = time.perf_counter()
+        ctx = multiprocessing.get_context("spawn")  # this process's jax and device are not to be forked
+        messages = ctx.Queue()
+        nice = self.args.compile_nice if self.args.compile_nice is not None else 0
+        proc = ctx.Process(target=compile_process.process_main, daemon=True,
+                           name=f"compile-{self.env_name}-{self.run_order if hasattr(self, 'run_order') else 0}",
+                           args=(self.args.argv, self.env_name, self.group, getattr(self, "run_order", 0),
+                                 self.expert_row, nice, messages))
+        proc.start()
+        self.compile_parts_s = {}
+        if self.args.finish == "apart":
+            self.finish = None
+        self.trace = None
+        try:
+            while True:
+                try:
+                    msg = messages.get(timeout=5.0)
+                except queue_lib.Empty:
+                    if not proc.is_alive():
+                        raise RuntimeError(f"{self.env_name} [{','.join(self.methods)}]: its compile process "
+                                           f"exited (code {proc.exitcode}) before its compile was done") from None
+                    continue
+                if msg[0] == "error":
+                    raise RuntimeError(f"{self.env_name} [{','.join(self.methods)}]: its compile process "
+                                       f"failed:\n{msg[1]}")
+                if msg[0] == "shape":
+                    self.state_shape = msg[1]
+                elif msg[0] == "stage":
+                    setattr(self, self.STAGE_ATTRIBUTES[msg[1]], compile_process.load(msg[2]))
+                elif msg[0] == "ready":
+                    if msg[1] == "init":
+                        self.init_compile_s = time.perf_counter() - t0
+                    if msg[1] != "trace":
+                        self.stages.done(msg[1])
+                else:  # done
+                    self.compile_parts_s = msg[1]["compile_parts_s"]
+                    self.process_build_s = msg[1]["build_s"]
+                    break
+        except BaseException as e:
+            self.stages.fail(e)
+            raise
+        finally:
+            proc.join(timeout=30.0)
         self.compiled_at = time.perf_counter()
         self.compile_s = self.compiled_at - t0
         self.stages.done("trace")
@@ -876,6 +959,7 @@ class Program:
                 "device": device_name(), "wall_time_s": wall,
                 "compile_time_s": self.compile_s if compile_s is None else compile_s,
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
+                **({"compile_process_build_s": self.process_build_s} if self.process_build_s is not None else {}),
                 "compile_wait_s": compile_wait_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
                 **({"fits": self.args.fits} if self.args.method_axis == "vmap" else {}),
@@ -1272,6 +1356,15 @@ def env_programs(args, run: dict):
         yield own
 
 
+def configure_cache() -> None:
+    """The persistent compilation cache: ``RND_DAGGER_JAX_CACHE`` or
+    ``~/.cache/rnd_dagger_jax/xla``, entries for compiles of 1 s and more."""
+    import jax
+    cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def build_programs(args, run: dict) -> list:
     """Every env's programs, in run order (``env_programs``)."""
     return [p for own in env_programs(args, run) for p in own]
@@ -1294,9 +1387,11 @@ def main(argv=None) -> int:
 
     from experiments import report
 
-    cache = os.environ.get("RND_DAGGER_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "rnd_dagger_jax" / "xla"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    configure_cache()
+    if args.compile_in == "processes" and (args.devices or len(jax.devices())) > 1:
+        print(f"error: --compile-in processes goes with one device ({args.devices or len(jax.devices())} "
+              "here); allowed with several: threads", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "run.json").write_text(json.dumps(run, indent=1))
@@ -1378,7 +1473,7 @@ def main(argv=None) -> int:
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
                "compile_workers": workers, "compile_nice": nice,
                "switch_interval_s": switch_s, "compile_stages": args.compile_stages, "runs": args.runs,
-               "finish": args.finish,
+               "finish": args.finish, "compile_in": args.compile_in,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,
                "compiler_options": compiler_options(args.compiler_options), "resumed": bool(args.resume),
                "devices": args.devices or len(jax.devices()), "machine_probe": probe,

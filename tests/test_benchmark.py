@@ -369,6 +369,7 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
     (["--evaluation", "later"], "--evaluation 'later': allowed: apart, in-collection"),
     (["--finish", "later"], "--finish 'later': allowed: apart, inline"),
+    (["--compile-in", "gpus"], "--compile-in 'gpus': allowed: threads, processes"),
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
     (["--compile-nice", "20"], "--compile-nice 20: allowed values are integers 0-19"),
     (["--compile-nice", "-1"], "--compile-nice -1: allowed values are integers 0-19"),
@@ -497,6 +498,35 @@ def test_finish_apart_computes_the_sessions_of_finish_inline(finished, tmp_path,
             assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
             for k, v in a.get("thresholds", {}).items():
                 np.testing.assert_allclose(b["thresholds"][k], v, rtol=1e-6)
+
+
+def test_programs_compiled_in_processes_compute_the_sessions_compiled_in_threads(finished, tmp_path):
+    """``--compile-in processes``: each program is built and compiled in a spawned process
+    of its own, its stages' executables sent back serialized and loaded here
+    (``experiments.runner.compile_process``); the run starts on its ``init`` as with
+    threads, and computes the same sessions, every field of every iteration."""
+    out = tmp_path / "processes"
+    assert run(out, "--compile-in", "processes") == 0
+    assert json.loads((out / "summary.json").read_text())["compile_in"] == "processes"
+    rnd = load(out, "rnd_dagger")
+    assert rnd["compile_process_build_s"] > 0 and "compile_process_build_s" not in load(finished, "rnd_dagger")
+    assert sorted(rnd["compile_parts_s"]) == ["finish", "init", "iterate", "trace"]
+    for method in ("expert", "bc", "rnd_dagger"):
+        assert load(out, method)["iterations"] == load(finished, method)["iterations"], method
+    assert sorted(p.name for p in (out / "pointreach" / "rnd_dagger").iterdir()) == \
+        sorted(p.name for p in (finished / "pointreach" / "rnd_dagger").iterdir())
+
+
+def test_a_compile_process_reports_its_failure_with_its_traceback():
+    """``compile_process.compile_program`` puts any failure on its queue as the traceback,
+    which the run's process raises (``Program._compile_in_process``)."""
+    import queue
+    from experiments.runner import compile_process
+    messages = queue.Queue()
+    compile_process.compile_program(ARGS + ["--seeds", "0"], "pointreach", ["rnd_dagger"], 0, False, messages)
+    kind, text = messages.get_nowait()
+    assert kind == "error" and "BadInput: --seeds 0: allowed values are integers >= 1" in text
+    assert messages.empty()
 
 
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
