@@ -8,6 +8,7 @@
         [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
         [--wave-width auto|N] [--evaluation apart|in-collection] [--finish apart|inline] [--runs in-turn|at-once]
+        [--compile-in threads|processes]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -58,6 +59,9 @@ default) gives it a loop of its own. Both give the same sessions (to float round
 the round's evaluation (with ``in-collection``, the next round's collection too) once, as
 ``finish``, run after either (``Session.halves``); ``inline`` keeps a copy in each. Both
 give the same sessions (the thresholds to float32 rounding).
+``--compile-in processes`` compiles each program in a spawned process of its own, with its
+own GIL (``experiments.runner.compile_process``; one device; no persistent cache there),
+where ``threads`` (the default) share this process's GIL: the same sessions.
 ``--runs`` runs the compiled programs one after another (``in-turn``, the default: each once
 its init is compiled, the earliest built first among those ready) or all at once, one
 thread each, each starting once its init is compiled (``at-once``: on a device that ran two
