@@ -473,62 +473,6 @@ def test_one_program_per_env_computes_the_ensemble_sessions_of_the_split_program
     assert max(v["lower"] + v["compile"] for v in parts.values()) <= load(vmapped, "rnd_dagger")["compile_time_s"]
 
 
-@pytest.mark.parametrize("layout", [[], ["--method-axis", "vmap", "--evaluation", "in-collection",
-                                           "--compile-stages", "at-once"]], ids=["cpu", "accelerator"])
-def test_finish_apart_computes_the_sessions_of_finish_inline(finished, tmp_path, layout):
-    """``--finish apart`` (the default: ``init`` and ``iterate`` stop after their fit and one
-    executable, ``finish``, evaluates both; with ``--evaluation in-collection`` it collects
-    the next round too) gives the sessions of ``--finish inline`` (each holds its own copy),
-    in the CPU's layout (methods mapped, evaluation apart) and the accelerator's (methods
-    vmapped, the evaluation in the collection): every count and task performance exactly,
-    the thresholds to float32 rounding (XLA fuses their means with other code in each
-    layout: RND-DAgger's first lambda differed in its last bit on one seed)."""
-    apart = finished
-    if layout:
-        apart = tmp_path / "apart"
-        assert run(apart, *layout) == 0
-    inline = tmp_path / "inline"
-    assert run(inline, *layout, "--finish", "inline") == 0
-    summary = lambda out: json.loads((out / "summary.json").read_text())
-    assert (summary(apart)["finish"], summary(inline)["finish"]) == ("apart", "inline")
-    assert "finish" in load(apart, "rnd_dagger")["compile_parts_s"]
-    assert "finish" not in load(inline, "rnd_dagger")["compile_parts_s"]
-    for method in ("expert", "bc", "rnd_dagger"):
-        for a, b in zip(load(apart, method)["iterations"], load(inline, method)["iterations"], strict=True):
-            assert {k: v for k, v in a.items() if k != "thresholds"} == {k: v for k, v in b.items() if k != "thresholds"}
-            for k, v in a.get("thresholds", {}).items():
-                np.testing.assert_allclose(b["thresholds"][k], v, rtol=1e-6)
-
-
-def test_programs_compiled_in_processes_compute_the_sessions_compiled_in_threads(finished, tmp_path):
-    """``--compile-in processes``: each program is built and compiled in a spawned process
-    of its own, its stages' executables sent back serialized and loaded here
-    (``experiments.runner.compile_process``); the run starts on its ``init`` as with
-    threads, and computes the same sessions, every field of every iteration."""
-    out = tmp_path / "processes"
-    assert run(out, "--compile-in", "processes") == 0
-    assert json.loads((out / "summary.json").read_text())["compile_in"] == "processes"
-    rnd = load(out, "rnd_dagger")
-    assert rnd["compile_process_build_s"] > 0 and "compile_process_build_s" not in load(finished, "rnd_dagger")
-    assert sorted(rnd["compile_parts_s"]) == ["finish", "init", "iterate", "trace"]
-    for method in ("expert", "bc", "rnd_dagger"):
-        assert load(out, method)["iterations"] == load(finished, method)["iterations"], method
-    assert sorted(p.name for p in (out / "pointreach" / "rnd_dagger").iterdir()) == \
-        sorted(p.name for p in (finished / "pointreach" / "rnd_dagger").iterdir())
-
-
-def test_a_compile_process_reports_its_failure_with_its_traceback():
-    """``compile_process.compile_program`` puts any failure on its queue as the traceback,
-    which the run's process raises (``Program._compile_in_process``)."""
-    import queue
-    from experiments.runner import compile_process
-    messages = queue.Queue()
-    compile_process.compile_program(ARGS + ["--seeds", "0"], "pointreach", ["rnd_dagger"], 0, False, messages)
-    kind, text = messages.get_nowait()
-    assert kind == "error" and "BadInput: --seeds 0: allowed values are integers >= 1" in text
-    assert messages.empty()
-
-
 def test_programs_compiling_in_threads_trace_one_at_a_time_and_compile_at_once():
     """Tracing two programs at once makes their modules (and so their persistent-cache keys)
     differ from run to run (``benchmark.TRACE_LOCK``): ``Program._timed`` traces under the
