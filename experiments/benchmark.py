@@ -862,14 +862,11 @@ class Program:
         ctx = multiprocessing.get_context("spawn")  # this process's jax and device are not to be forked
         messages = ctx.Queue()
         nice = self.args.compile_nice if self.args.compile_nice is not None else 0
-        proc = ctx.Process(target=compile_process.process_main, daemon=True,
-                           name=f"compile-{self.env_name}-{self.run_order if hasattr(self, 'run_order') else 0}",
-                           args=(self.args.argv, self.env_name, self.group, getattr(self, "run_order", 0),
-                                 self.expert_row, nice, messages))
+        order = getattr(self, "run_order", 0)
+        proc = ctx.Process(target=compile_process.process_main, daemon=True, name=f"compile-{self.env_name}-{order}",
+                           args=(self.args.argv, self.env_name, self.group, order, self.expert_row, nice, messages))
         proc.start()
         self.compile_parts_s = {}
-        if self.args.finish == "apart":
-            self.finish = None
         self.trace = None
         try:
             while True:

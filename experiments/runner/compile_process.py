@@ -80,7 +80,6 @@ def compile_program(argv: list, env_name: str, methods: list, run_order: int, ex
             queue.put(("ready", name))
         program.stages.done = ready
         program.compile()
-        queue.put(("done", {"compile_parts_s": program.compile_parts_s, "build_s": built,
-                            "compile_s": program.compile_s}))
+        queue.put(("done", {"compile_parts_s": program.compile_parts_s, "build_s": built}))
     except BaseException:
         queue.put(("error", traceback.format_exc()))
