@@ -7,8 +7,8 @@
         [--defaults grid|table4] [--choices experiments/grid_choices.json] [--devices N] [--compile-workers N] [--compile-nice N] [--switch-interval S] [--compile-stages auto|at-once|in-turn] [--programs auto|split|per-env]
         [--method-axis auto|map|vmap] [--fits read|every] [--first-fit auto|shared|per-lane] [--bc-session auto|derived|lane]
         [--compiler-options default|deterministic|none] [--picture-iteration I]
-        [--wave-width auto|N] [--evaluation apart|in-collection] [--finish apart|inline] [--runs in-turn|at-once]
-        [--compile-in threads|processes]
+        [--wave-width auto|N] [--evaluation auto|apart|in-collection] [--finish apart|inline] [--runs in-turn|at-once]
+        [--compile-in auto|threads|processes]
 
 The preset defaults to ``quick`` on a CPU and ``paper`` when a GPU is present. Each
 (env, method) is one vmapped session over the seeds, checkpointed after every iteration;
@@ -53,15 +53,18 @@ evaluations) or as a lane of the program (``lane``: nothing more to compile; wit
 ``--method-axis map`` the lane skips the refits BC discards); ``auto`` (the default) is
 ``lane`` with ``--method-axis map``, ``derived`` with ``vmap``. Both give the same session.
 ``--evaluation in-collection`` steps each fit's evaluation in the next round's collection
-loop (``SessionConfig.eval_in_collection``: one batch of env steps for both); ``apart`` (the
-default) gives it a loop of its own. Both give the same sessions (to float rounding).
+loop (``SessionConfig.eval_in_collection``: one batch of env steps for both); ``apart``
+gives it a loop of its own; ``auto`` (the default) is ``in-collection`` on a GPU and ``apart``
+on a CPU. Both give the same sessions (to float rounding).
 ``--finish apart`` (the default) stops ``init`` and ``iterate`` after their fit and compiles
 the round's evaluation (with ``in-collection``, the next round's collection too) once, as
 ``finish``, run after either (``Session.halves``); ``inline`` keeps a copy in each. Both
 give the same sessions (the thresholds to float32 rounding).
 ``--compile-in processes`` compiles each program in a spawned process of its own, with its
-own GIL (``experiments.runner.compile_process``; one device; no persistent cache there),
-where ``threads`` (the default) share this process's GIL: the same sessions.
+own GIL (``experiments.runner.compile_process``; one device; the persistent cache there only
+on a backend where what it reads serializes: ``compile_process.CACHE_BACKENDS``), where
+``threads`` share this process's GIL: the same sessions. ``auto`` (the default) is
+``processes`` on one accelerator and ``threads`` on a CPU or several devices.
 ``--runs`` runs the compiled programs one after another (``in-turn``, the default: each once
 its init is compiled, the earliest built first among those ready) or all at once, one
 thread each, each starting once its init is compiled (``at-once``: on a device that ran two
@@ -155,14 +158,17 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
                         "turn (SessionConfig.wave_width; changes no result): auto (the preset's: "
                         "the paper preset's on every env, none for quick) or an int >= 0 (0: one "
                         "episode after another, with auto-reset)")
-    p.add_argument("--evaluation", default="apart",
-                   help="where each fit's evaluation runs: apart (its own loop of env steps; "
-                        "default) or in-collection (in the next round's collection loop, one env "
-                        "step for both: SessionConfig.eval_in_collection; changes no result)")
-    p.add_argument("--compile-in", default="threads",
-                   help="where the programs compile: threads (of this process; default) or "
-                        "processes (one spawned process per program, each with its own GIL, the "
-                        "executables sent back serialized; one device only)")
+    p.add_argument("--evaluation", default="auto",
+                   help="where each fit's evaluation runs: apart (its own loop of env steps), "
+                        "in-collection (in the next round's collection loop, one env step for "
+                        "both: SessionConfig.eval_in_collection; changes no result) or auto "
+                        "(default: in-collection on a GPU, apart on a CPU, which pays for every "
+                        "env step)")
+    p.add_argument("--compile-in", default="auto",
+                   help="where the programs compile: threads (of this process), processes (one "
+                        "spawned process per program, each with its own GIL, the executables sent "
+                        "back serialized; one device only) or auto (default: processes on one "
+                        "accelerator, threads on a CPU or several devices)")
     p.add_argument("--finish", default="apart",
                    help="where a round's evaluation (with --evaluation in-collection, the next "
                         "round's collection too) is compiled: apart (one executable, finish, for "
@@ -233,7 +239,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         raise BadInput(f"--compile-stages {args.compile_stages!r}: allowed: {', '.join(COMPILE_STAGES)}")
     if args.runs not in RUNS:
         raise BadInput(f"--runs {args.runs!r}: allowed: {', '.join(RUNS)}")
-    if args.preset is None or "auto" in (args.method_axis, args.compile_stages, *groups.values()):
+    if args.evaluation not in EVALUATIONS:
+        raise BadInput(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATIONS)}")
+    if args.preset is None or "auto" in (args.method_axis, args.compile_stages, args.evaluation,
+                                         *groups.values()):
         if gpu_present is None:
             import jax
             gpu_present = jax.default_backend() == "gpu"
@@ -244,6 +253,10 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
             args.compile_stages = "at-once" if gpu_present else "in-turn"
         if args.method_axis == "auto":
             args.method_axis = "vmap" if gpu_present else "map"
+        if args.evaluation == "auto":
+            # a GPU steps the evaluation's envs beside the collection's for about nothing (its
+            # MJX step as long at 2,080 envs as at 800); a CPU pays for each (BENCHMARKS.md)
+            args.evaluation = "in-collection" if gpu_present else "apart"
         # one program per env, unless a CPU runs its methods side by side, where every
         # lane would train Ensemble-DAgger's N policies (with lanes mapped, each trains
         # only what its method reads: SessionConfig.method_branches)
@@ -285,8 +298,6 @@ def parse_args(argv=None, gpu_present: Optional[bool] = None):
         if not 0 <= args.picture_iteration <= k:
             raise BadInput(f"--picture-iteration {args.picture_iteration}: the {args.preset} preset of env "
                            f"{e!r} has {k} rounds; allowed: 0 (no intervention maps) or 1..{k}")
-    if args.evaluation not in EVALUATIONS:
-        raise BadInput(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATIONS)}")
     if args.evaluation == "in-collection":
         args.overrides["eval_in_collection"] = True
     if args.finish not in FINISHES:
@@ -442,9 +453,10 @@ FIRST_FITS = ("auto", "shared", "per-lane")
 BC_SESSIONS = ("auto", "derived", "lane")
 COMPILE_STAGES = ("auto", "at-once", "in-turn")
 RUNS = ("in-turn", "at-once")
-EVALUATIONS = ("apart", "in-collection")
+EVALUATION_PLACES = ("apart", "in-collection")  # the grid commands' (no auto there)
+EVALUATIONS = ("auto",) + EVALUATION_PLACES
 FINISHES = ("apart", "inline")
-COMPILE_IN = ("threads", "processes")
+COMPILE_IN = ("auto", "threads", "processes")
 DEFAULTS = ("grid", "table4")
 
 
@@ -704,6 +716,7 @@ class Program:
         self.group = list(methods)  # as built (add_expert_row prepends the expert's row)
         self.on_stage = None  # (name, executable or the state's shape) as each is ready: compile_process
         self.process_build_s = None  # with --compile-in processes: the process's start and build
+        self.process_cache = None  # and whether it used the persistent cache
         self.lead = next((m for m in methods if m != "bc"), methods[0])  # its times are the program's
         self.finals = {m: args.out / env_name / m / "metrics.json" for m in methods}
         self.done = all(f.exists() for f in self.finals.values())
@@ -861,7 +874,7 @@ class Program:
         t0 = time.perf_counter()
         ctx = multiprocessing.get_context("spawn")  # this process's jax and device are not to be forked
         messages = ctx.Queue()
-        nice = self.args.compile_nice if self.args.compile_nice is not None else 0
+        nice = process_nice(self.args)
         order = getattr(self, "run_order", 0)
         proc = ctx.Process(target=compile_process.process_main, daemon=True, name=f"compile-{self.env_name}-{order}",
                            args=(self.args.argv, self.env_name, self.group, order, self.expert_row, nice, messages))
@@ -892,6 +905,7 @@ class Program:
                 else:  # done
                     self.compile_parts_s = msg[1]["compile_parts_s"]
                     self.process_build_s = msg[1]["build_s"]
+                    self.process_cache = msg[1]["cache"]
                     break
         except BaseException as e:
             self.stages.fail(e)
@@ -960,7 +974,8 @@ class Program:
                 "device": device_name(), "wall_time_s": wall,
                 "compile_time_s": self.compile_s if compile_s is None else compile_s,
                 "compile_parts_s": getattr(self, "compile_parts_s", None), "run_time_s": run_s,
-                **({"compile_process_build_s": self.process_build_s} if self.process_build_s is not None else {}),
+                **({"compile_process_build_s": self.process_build_s, "compile_process_cache": self.process_cache}
+                   if self.process_build_s is not None else {}),
                 "compile_wait_s": compile_wait_s, "checkpoint_wait_s": wait_s, "wall_time_shared_with": self.methods,
                 "method_axis": self.args.method_axis,
                 **({"fits": self.args.fits} if self.args.method_axis == "vmap" else {}),
@@ -1357,6 +1372,23 @@ def env_programs(args, run: dict):
         yield own
 
 
+def resolve_compile_in(choice: str, backend: str, n_devices: int) -> str:
+    """``--compile-in``'s ``auto``: ``processes`` on one accelerator, where the programs'
+    tracing, in threads, took turns at one GIL (the paper preset cold on one H100: 269 and
+    287 s in processes against 324 s in threads, BENCHMARKS.md); ``threads`` on a CPU (two
+    cores, and a compile process there may not read the persistent cache:
+    ``compile_process.CACHE_BACKENDS``) or with several devices."""
+    if choice != "auto":
+        return choice
+    return "processes" if backend != "cpu" and n_devices == 1 else "threads"
+
+
+def process_nice(args) -> int:
+    """The niceness of ``--compile-in processes``' compile processes: ``--compile-nice``, or 0
+    (as measured: BENCHMARKS.md; threads on an accelerator default to 10)."""
+    return args.compile_nice if args.compile_nice is not None else 0
+
+
 def configure_cache() -> None:
     """The persistent compilation cache: ``RND_DAGGER_JAX_CACHE`` or
     ``~/.cache/rnd_dagger_jax/xla``, entries for compiles of 1 s and more."""
@@ -1389,10 +1421,12 @@ def main(argv=None) -> int:
     from experiments import report
 
     configure_cache()
-    if args.compile_in == "processes" and (args.devices or len(jax.devices())) > 1:
-        print(f"error: --compile-in processes goes with one device ({args.devices or len(jax.devices())} "
-              "here); allowed with several: threads", file=sys.stderr)
+    n_devices = args.devices or len(jax.devices())
+    if args.compile_in == "processes" and n_devices > 1:
+        print(f"error: --compile-in processes goes with one device ({n_devices} here); allowed with "
+              "several: threads or auto", file=sys.stderr)
         return EXIT_BAD_INPUT
+    args.compile_in = resolve_compile_in(args.compile_in, jax.default_backend(), n_devices)
 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "run.json").write_text(json.dumps(run, indent=1))
@@ -1472,7 +1506,8 @@ def main(argv=None) -> int:
                "methods": args.methods, "zero_factors": args.zero_factors, "threshold_rows": args.threshold_rows,
                "device": device_name(), "versions": versions(), "wall_time_s": total,
                "compile_time_s": compile_s, "compile_wall_time_s": compile_wall,
-               "compile_workers": workers, "compile_nice": nice,
+               "compile_workers": workers,
+               "compile_nice": process_nice(args) if args.compile_in == "processes" else nice,
                "switch_interval_s": switch_s, "compile_stages": args.compile_stages, "runs": args.runs,
                "finish": args.finish, "compile_in": args.compile_in,
                "programs_grouping": args.programs, "programs_by_env": args.program_groups,

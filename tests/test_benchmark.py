@@ -342,6 +342,24 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     assert benchmark.parse_args(base + ["--picture-iteration", "0"]).picture_iteration == 0  # no maps: allowed
 
 
+def test_evaluation_auto_is_in_collection_on_a_gpu_and_apart_elsewhere():
+    base = ["--envs", "pointreach", "--preset", "tiny", "--out", "unused"]
+    gpu, cpu = benchmark.parse_args(base, gpu_present=True), benchmark.parse_args(base, gpu_present=False)
+    assert (gpu.evaluation, gpu.overrides.get("eval_in_collection")) == ("in-collection", True)
+    assert (cpu.evaluation, cpu.overrides.get("eval_in_collection")) == ("apart", None)
+    assert benchmark.run_descriptor(gpu)["evaluation"] == "in-collection"
+    assert "evaluation" not in benchmark.run_descriptor(cpu)
+    explicit = benchmark.parse_args(base + ["--evaluation", "apart"], gpu_present=True)
+    assert (explicit.evaluation, explicit.overrides.get("eval_in_collection")) == ("apart", None)
+
+
+@pytest.mark.parametrize("choice, backend, devices, resolved", [
+    ("auto", "gpu", 1, "processes"), ("auto", "tpu", 1, "processes"), ("auto", "cpu", 1, "threads"),
+    ("auto", "gpu", 4, "threads"), ("threads", "gpu", 1, "threads"), ("processes", "cpu", 1, "processes")])
+def test_compile_in_auto_is_processes_on_one_accelerator_only(choice, backend, devices, resolved):
+    assert benchmark.resolve_compile_in(choice, backend, devices) == resolved
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--envs", "racecar,mars"], "--envs: unknown env 'mars'; allowed: racecar, maze, halfcheetah"),
     (["--methods", "rnd"], "--methods: unknown method 'rnd'; allowed: expert, bc, dagger, lazy_dagger, "
@@ -367,9 +385,9 @@ def test_compile_stages_auto_is_at_once_on_a_gpu_and_in_turn_elsewhere():
     (["--bc-session", "row"], "--bc-session 'row': allowed: auto, derived, lane"),
     (["--compile-stages", "both"], "--compile-stages 'both': allowed: auto, at-once, in-turn"),
     (["--wave-width", "wide"], "--wave-width 'wide': allowed: auto or an int >= 0"),
-    (["--evaluation", "later"], "--evaluation 'later': allowed: apart, in-collection"),
+    (["--evaluation", "later"], "--evaluation 'later': allowed: auto, apart, in-collection"),
     (["--finish", "later"], "--finish 'later': allowed: apart, inline"),
-    (["--compile-in", "gpus"], "--compile-in 'gpus': allowed: threads, processes"),
+    (["--compile-in", "gpus"], "--compile-in 'gpus': allowed: auto, threads, processes"),
     (["--runs", "parallel"], "--runs 'parallel': allowed: in-turn, at-once"),
     (["--compile-nice", "20"], "--compile-nice 20: allowed values are integers 0-19"),
     (["--compile-nice", "-1"], "--compile-nice -1: allowed values are integers 0-19"),

@@ -67,6 +67,7 @@ def test_programs_compiled_in_processes_compute_the_sessions_compiled_in_threads
     assert json.loads((out / "summary.json").read_text())["compile_in"] == "processes"
     rnd = load(out, "rnd_dagger")
     assert rnd["compile_process_build_s"] > 0 and "compile_process_build_s" not in load(finished, "rnd_dagger")
+    assert rnd["compile_process_cache"] is False  # the CPU is not in compile_process.CACHE_BACKENDS
     assert sorted(rnd["compile_parts_s"]) == ["finish", "init", "iterate", "trace"]
     for method in ("expert", "bc", "rnd_dagger"):
         assert load(out, method)["iterations"] == load(finished, method)["iterations"], method
@@ -84,3 +85,20 @@ def test_a_compile_process_reports_its_failure_with_its_traceback():
     kind, text = messages.get_nowait()
     assert kind == "error" and "BadInput: --seeds 0: allowed values are integers >= 1" in text
     assert messages.empty()
+
+
+def test_on_the_cpu_an_executable_read_from_the_cache_does_not_serialize_whole(tmp_path, capsys):
+    """Why the compile processes do not use the persistent cache on the CPU
+    (``compile_process.CACHE_BACKENDS``): ``experiments.tools.serialize_cached`` compiles a
+    program in a spawned process, serializes it and runs it here (equal to this process's
+    compile), then again where the second process reads it from the cache, which loads but
+    fails when called. Should a jax fix it, this fails: add the CPU to ``CACHE_BACKENDS``."""
+    from experiments.runner import compile_process
+    from experiments.tools import serialize_cached
+    assert "cpu" not in compile_process.CACHE_BACKENDS
+    assert serialize_cached.main(["--out", str(tmp_path / "cases.json")]) == 1
+    compiled, cached = json.loads((tmp_path / "cases.json").read_text())
+    assert (compiled["case"], compiled["ran"], compiled["equal"], compiled["cache_entries_added"]) == \
+        ("compiled", True, True, 1)
+    assert (cached["case"], cached["ran"], cached["cache_entries_added"]) == ("read from the cache", False, 0)
+    assert cached["error"].startswith("JaxRuntimeError: NOT_FOUND: Function ") and "not found" in cached["error"]

@@ -7,9 +7,10 @@ and compiled in a spawned process, with its own GIL, exactly as ``Program.compil
 the run's process (the same arguments, so the same modules and persistent-cache keys); each
 stage's executable is sent back as it is ready, serialized
 (``jax.experimental.serialize_executable``), and loaded there (``Program._compile_in_process``).
-The processes neither read nor write the persistent compilation cache (an executable read from
-it on the CPU serializes without its kernels): a run in processes always compiles cold, and
-``--compile-in threads`` is the way to reuse a cache.
+The processes read and write the persistent compilation cache only on the backends of
+``CACHE_BACKENDS`` (an executable read from it on the CPU serializes without its kernels):
+elsewhere a run in processes always compiles cold, and ``--compile-in threads`` is the way to
+reuse a cache.
 
 Messages on the queue, in order: ``("shape", state_shape)``; ``("stage", name, payload)`` for
 each executable (``init``, ``finish``, ``bc_row``, ``iterate``, ``trace``); ``("ready", stage)``
@@ -23,6 +24,13 @@ import io
 import os
 import time
 import traceback
+
+
+# The backends where a compile process uses the persistent compilation cache: those where an
+# executable read from it serializes whole (``python -m experiments.tools.serialize_cached``).
+# Not the CPU: there (jax 0.10.2) one read from the cache serialized without its kernels, and
+# the run's call failed ("NOT_FOUND: Function broadcast_multiply_fusion not found").
+CACHE_BACKENDS = ("gpu",)
 
 
 def serialize(executable) -> tuple:
@@ -59,11 +67,12 @@ def compile_program(argv: list, env_name: str, methods: list, run_order: int, ex
         from experiments import benchmark
         with contextlib.redirect_stderr(io.StringIO()):  # the run's process printed its notes
             args = benchmark.parse_args(argv)
-        # no persistent cache here: on the CPU an executable read from it serializes without
-        # its kernels (XLA:CPU: "Function ... not found" when the run calls it, measured with
-        # jax 0.10.2), so every compile process compiles cold
         import jax
-        jax.config.update("jax_enable_compilation_cache", False)
+        cache = jax.default_backend() in CACHE_BACKENDS
+        if cache:
+            benchmark.configure_cache()
+        else:
+            jax.config.update("jax_enable_compilation_cache", False)
         program = benchmark.Program(env_name, methods, args, benchmark.run_descriptor(args))
         program.run_order = run_order
         if expert_row:
@@ -80,6 +89,6 @@ def compile_program(argv: list, env_name: str, methods: list, run_order: int, ex
             queue.put(("ready", name))
         program.stages.done = ready
         program.compile()
-        queue.put(("done", {"compile_parts_s": program.compile_parts_s, "build_s": built}))
+        queue.put(("done", {"compile_parts_s": program.compile_parts_s, "build_s": built, "cache": cache}))
     except BaseException:
         queue.put(("error", traceback.format_exc()))

@@ -92,10 +92,10 @@ def session_flags(args) -> dict:
     """The grid commands' (``grid_search``, ``ablations``) ``--evaluation`` and
     ``--first-fit`` checked (a ``ValueError`` naming the flag and the allowed values), and
     the ``SessionConfig`` override ``--evaluation in-collection`` makes."""
-    from experiments.benchmark import EVALUATIONS
+    from experiments.benchmark import EVALUATION_PLACES
     from rnd_dagger_jax.grid import FIRST_FITS
-    if args.evaluation not in EVALUATIONS:
-        raise ValueError(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATIONS)}")
+    if args.evaluation not in EVALUATION_PLACES:
+        raise ValueError(f"--evaluation {args.evaluation!r}: allowed: {', '.join(EVALUATION_PLACES)}")
     if args.first_fit not in FIRST_FITS:
         raise ValueError(f"--first-fit {args.first_fit!r}: allowed: {', '.join(FIRST_FITS)}")
     return {"eval_in_collection": True} if args.evaluation == "in-collection" else {}
