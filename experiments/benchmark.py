@@ -866,7 +866,8 @@ class Program:
         """``compile`` in a spawned process (``experiments.runner.compile_process``): its
         stages' executables arrive as they are ready and are loaded here, and the program's
         ``Stages`` are set as the process sets its own, so that the run starts on ``init``
-        as it does with threads. Its record (``compile_parts_s``) is the process's;
+        as it does with threads. Its record (``compile_parts_s``) is the process's, with
+        each stage's ``load`` (seconds to deserialize and load it here);
         ``process_build_s`` is the process's start and build before it compiled."""
         import multiprocessing
         import queue as queue_lib
@@ -881,6 +882,7 @@ class Program:
         proc.start()
         self.compile_parts_s = {}
         self.trace = None
+        loads = {}  # each stage's seconds to load here, beside the process's lower and compile
         try:
             while True:
                 try:
@@ -896,14 +898,17 @@ class Program:
                 if msg[0] == "shape":
                     self.state_shape = msg[1]
                 elif msg[0] == "stage":
+                    t_load = time.perf_counter()
                     setattr(self, self.STAGE_ATTRIBUTES[msg[1]], compile_process.load(msg[2]))
+                    loads[msg[1]] = time.perf_counter() - t_load
                 elif msg[0] == "ready":
                     if msg[1] == "init":
                         self.init_compile_s = time.perf_counter() - t0
                     if msg[1] != "trace":
                         self.stages.done(msg[1])
                 else:  # done
-                    self.compile_parts_s = msg[1]["compile_parts_s"]
+                    self.compile_parts_s = {name: {**parts, "load": loads.get(name)}
+                                            for name, parts in msg[1]["compile_parts_s"].items()}
                     self.process_build_s = msg[1]["build_s"]
                     self.process_cache = msg[1]["cache"]
                     break

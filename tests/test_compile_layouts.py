@@ -69,6 +69,8 @@ def test_programs_compiled_in_processes_compute_the_sessions_compiled_in_threads
     assert rnd["compile_process_build_s"] > 0 and "compile_process_build_s" not in load(finished, "rnd_dagger")
     assert rnd["compile_process_cache"] is False  # the CPU is not in compile_process.CACHE_BACKENDS
     assert sorted(rnd["compile_parts_s"]) == ["finish", "init", "iterate", "trace"]
+    assert all(part["load"] > 0 and sorted(part) == ["compile", "load", "lock_wait", "lower"]
+               for part in rnd["compile_parts_s"].values())
     for method in ("expert", "bc", "rnd_dagger"):
         assert load(out, method)["iterations"] == load(finished, method)["iterations"], method
     assert sorted(p.name for p in (out / "pointreach" / "rnd_dagger").iterdir()) == \
