@@ -6,6 +6,9 @@ Waits for a Python process whose command line contains ``--match`` (or takes ``-
 ``--every`` seconds prints one line per thread name (``/proc/<pid>/task/<tid>/comm``, the
 first 15 characters, threads of one name added up): the CPU seconds its threads used in the
 interval, how many there are, and the host's busy cores over the interval (``/proc/stat``).
+The threads of its child processes (and theirs) count too, under ``child/<name>``:
+``benchmark --compile-in processes`` compiles in spawned processes (their main threads
+named ``rdj-compile-p``).
 It tells whether a run's launching thread competes with compile threads for the cores (the
 paper preset's runs were slower while other programs compiled: BENCHMARKS.md). Stops when
 the process exits.
@@ -40,17 +43,44 @@ def find(match: str, timeout: float = 120.0) -> int:
     raise SystemExit(f"thread_cpu: no process matching {match!r} within {timeout:.0f} s")
 
 
-def threads(pid: int) -> dict:
-    """``tid -> (name, cpu seconds)`` of the process's threads now."""
-    out = {}
-    for tid in os.listdir(f"/proc/{pid}/task"):
+def descendants(pid: int) -> list:
+    """The process ids of ``pid``'s children, their children, and so on, now."""
+    children = collections.defaultdict(list)
+    for other in filter(str.isdigit, os.listdir("/proc")):
         try:
-            name = open(f"/proc/{pid}/task/{tid}/comm").read().strip()
-            stat = open(f"/proc/{pid}/task/{tid}/stat").read()
+            stat = open(f"/proc/{other}/stat").read()
         except OSError:
             continue
-        fields = stat[stat.rindex(")") + 2:].split()
-        out[tid] = (name, (int(fields[11]) + int(fields[12])) / TICK)  # utime + stime
+        children[int(stat[stat.rindex(")") + 2:].split()[1])].append(int(other))  # its parent
+    out, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        out += kids
+        todo += kids
+    return out
+
+
+def threads(pid: int) -> dict:
+    """``tid -> (name, cpu seconds)`` of the process's threads now, and of its descendants'
+    (named ``child/<name>``). The process's own are read first: an error there (it exited)
+    is raised, where a descendant that exits meanwhile is skipped."""
+    out = {}
+    for proc in [pid] + descendants(pid):
+        prefix = "" if proc == pid else "child/"
+        try:
+            tids = os.listdir(f"/proc/{proc}/task")
+        except OSError:
+            if proc == pid:
+                raise
+            continue
+        for tid in tids:
+            try:
+                name = open(f"/proc/{proc}/task/{tid}/comm").read().strip()
+                stat = open(f"/proc/{proc}/task/{tid}/stat").read()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            out[tid] = (prefix + name, (int(fields[11]) + int(fields[12])) / TICK)  # utime + stime
     return out
 
 
@@ -79,7 +109,7 @@ def main(argv=None) -> int:
     pid = args.pid or find(args.match)
     cores = os.cpu_count()
     t_start, before, host = time.time(), threads(pid), busy()
-    print(f"thread_cpu: pid {pid}, {cores} cores, every {args.every:g} s", flush=True)
+    print(f"thread_cpu: pid {pid} and its child processes, {cores} cores, every {args.every:g} s", flush=True)
     while alive(pid):
         time.sleep(args.every)
         try:
